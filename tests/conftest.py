@@ -1,0 +1,59 @@
+"""Shared test settings: a derandomised hypothesis profile for CI, an x64 fixture, data location."""
+
+import contextlib
+import os
+import warnings
+from pathlib import Path
+
+import jax
+import pytest
+from hypothesis import HealthCheck, Phase, settings
+
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    deadline=None,
+    max_examples=int(os.environ.get("HYPOTHESIS_MAX_EXAMPLES", "6")),
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    print_blob=True,
+    # No shrinking in CI: a failure is reported at once with its (derandomised) example.
+    phases=(Phase.explicit, Phase.reuse, Phase.generate),
+)
+settings.register_profile("dev", deadline=None, max_examples=50, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+warnings.filterwarnings("ignore", category=DeprecationWarning, module="tensorflow_probability")
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA_DIR = Path(os.environ.get("MOGLOW_DATA", ROOT.parent / "shared" / "data" / "bandai-locomotion"))
+
+
+def x64_context():
+    """float64 for the duration of a block (jax >= 0.8 has jax.enable_x64; older: jax.experimental)."""
+    if hasattr(jax, "enable_x64"):
+        return jax.enable_x64(True)
+    from jax.experimental import enable_x64  # pragma: no cover
+
+    return enable_x64()
+
+
+@pytest.fixture
+def x64():
+    with x64_context():
+        yield
+
+
+@pytest.fixture(scope="session")
+def data_dir():
+    """The shared mocap. Missing data skips locally, but fails when CI=true (never a silent pass in CI)."""
+    if not (DATA_DIR / "splits" / "train.txt").exists():
+        msg = f"motion data not found at {DATA_DIR} (set MOGLOW_DATA or place ../shared beside the repo)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return DATA_DIR
+
+
+@contextlib.contextmanager
+def no_op():
+    yield

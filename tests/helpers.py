@@ -1,0 +1,25 @@
+"""Test helpers shared by several test modules."""
+
+import jax
+import numpy as np
+
+from moglow_jax.flows import FROZEN_KEYS
+
+
+def perturb(params, key, scale=0.1):
+    """Move every trainable leaf away from its init so that no test passes at an identity by luck.
+
+    Random unit-triangular factors have inverses that grow exponentially with D unless their entries
+    shrink like 1/sqrt(D), so LU triangles are perturbed on that scale (as training keeps them).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
+    keys = jax.random.split(key, max(len(leaves), 1))
+    out = []
+    for (path, leaf), k in zip(leaves, keys):
+        names = {getattr(p, "key", None) for p in path}
+        if names & FROZEN_KEYS:
+            out.append(leaf)
+            continue
+        s = scale / np.sqrt(leaf.shape[-1]) if names & {"lower", "upper"} else scale
+        out.append(leaf + s * jax.random.normal(k, leaf.shape, leaf.dtype))
+    return jax.tree_util.tree_unflatten(treedef, out)

@@ -1,0 +1,248 @@
+"""Property tests over every bijector: exactness of inverse and log-determinant, in float64.
+
+Tolerances: round trips 1e-10 relative, log-determinants 1e-8 (absolute, values are O(1..100)).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from moglow_jax import flows
+
+from .conftest import x64_context
+from .helpers import perturb
+
+# name -> (builder(dim, context_dim) -> bijector, uses_context)
+BIJECTORS = {
+    "actnorm": (lambda d, c: flows.ActNorm(d), False),
+    "lu_linear": (lambda d, c: flows.LULinear(d), False),
+    "full_linear": (lambda d, c: flows.FullLinear(d), False),
+    "reverse": (lambda d, c: flows.Permute.reverse(d), False),
+    "shuffle": (lambda d, c: flows.Permute.shuffle(d, seed=3), False),
+    "coupling_sigmoid": (lambda d, c: flows.AffineCoupling.with_mlp(d, c, (16,)), True),
+    "coupling_exp": (lambda d, c: flows.AffineCoupling.with_mlp(d, c, (16,), scale_kind="exp"), True),
+    "coupling_additive": (lambda d, c: flows.AffineCoupling.with_mlp(d, c, (16,), scale_kind="additive"), True),
+    "invert_coupling": (lambda d, c: flows.Invert(flows.AffineCoupling.with_mlp(d, c, (16,))), True),
+    "chain": (
+        lambda d, c: flows.Chain(
+            [flows.ActNorm(d), flows.Permute.reverse(d), flows.AffineCoupling.with_mlp(d, c, (16,)), flows.LULinear(d)]
+        ),
+        True,
+    ),
+    "glow_stack": (lambda d, c: flows.glow(d, 3, c, hidden=(8,)), True),
+}
+
+shapes = st.fixed_dictionaries(
+    {
+        "dim": st.integers(1, 70),
+        "batch": st.lists(st.integers(1, 3), min_size=1, max_size=2).map(tuple),
+        "context_dim": st.integers(1, 5),
+        "seed": st.integers(0, 2**16),
+    }
+)
+
+
+def make_case(name, draw):
+    build, uses_context = BIJECTORS[name]
+    dim, batch, c = draw["dim"], draw["batch"], draw["context_dim"]
+    bij = build(dim, c if uses_context else 0)
+    k_x, k_c, k_init, k_p = jax.random.split(jax.random.PRNGKey(draw["seed"]), 4)
+    x = 2.0 * jax.random.normal(k_x, batch + (dim,), jnp.float64) + 0.5
+    ctx = jax.random.normal(k_c, batch + (c,), jnp.float64) if uses_context else None
+    # Data-dependent init on a batch of 32 from the same distribution (a batch of one has no variance).
+    x_init = 2.0 * jax.random.normal(k_init, (32, dim), jnp.float64) + 0.5
+    c_init = jax.random.normal(k_init, (32, c), jnp.float64) if uses_context else None
+    params = jax.jit(lambda k, x, c: perturb(bij.init(k, x, c), k_p))(k_init, x_init, c_init)
+    return bij, params, x, ctx
+
+
+def per_example_logdet(fn, params, x, ctx):
+    """log|det J| by autodiff, one example at a time."""
+    flat_x = x.reshape(-1, x.shape[-1])
+    flat_c = None if ctx is None else ctx.reshape(-1, ctx.shape[-1])
+
+    def single(xi, ci):
+        return fn(params, xi, ci)[0]
+
+    jac = jax.vmap(jax.jacfwd(single), in_axes=(0, None if ctx is None else 0))(flat_x, flat_c)
+    _, logdet = jnp.linalg.slogdet(jac)  # a singular Jacobian gives -inf and fails the comparison
+    return logdet.reshape(x.shape[:-1])
+
+
+def assert_rel(actual, desired, rtol):
+    """Norm-wise relative closeness: max|a - d| <= rtol * max(1, max|d|)."""
+    actual, desired = np.asarray(actual), np.asarray(desired)
+    assert actual.shape == desired.shape, (actual.shape, desired.shape)
+    err = np.max(np.abs(actual - desired), initial=0.0)
+    bound = rtol * max(1.0, np.max(np.abs(desired), initial=0.0))
+    assert err <= bound, f"max error {err:.3e} > {bound:.3e}"
+
+
+def all_checks(bij, params, x, ctx, z_latent):
+    """Everything the property test compares, computed in one jitted function (one compile per shape)."""
+    z, ld_inv = bij.inverse(params, x, ctx)
+    x_back, ld_fwd = bij.forward(params, z, ctx)
+    x2, ld_fwd2 = bij.forward(params, z_latent, ctx)
+    z2, ld_inv2 = bij.inverse(params, x2, ctx)
+    flat_x = x.reshape(-1, x.shape[-1])
+    flat_c = None if ctx is None else ctx.reshape(-1, ctx.shape[-1])
+    c_axis = None if ctx is None else 0
+    z_v, ld_v = jax.vmap(lambda xi, ci: bij.inverse(params, xi, ci), in_axes=(0, c_axis))(flat_x, flat_c)
+    grads = jax.grad(lambda p: -jnp.sum(flows.log_prob(bij, p, x, ctx)))(params)
+    return {
+        "z": z, "ld_inv": ld_inv, "x_back": x_back, "ld_fwd": ld_fwd, "x2": x2, "ld_fwd2": ld_fwd2, "z2": z2,
+        "ld_inv2": ld_inv2, "jac_inv": per_example_logdet(bij.inverse, params, x, ctx),
+        "jac_fwd": per_example_logdet(bij.forward, params, z_latent, ctx),
+        "z_vmap": z_v.reshape(z.shape), "ld_vmap": ld_v.reshape(ld_inv.shape),
+        "ours": flows.log_prob(bij, params, x, ctx),
+        "distrax": flows.as_distribution(bij, params, ctx, dtype=x.dtype).log_prob(x),
+        "grads": grads,
+    }
+
+
+@pytest.mark.parametrize("name", sorted(BIJECTORS))
+@given(draw=shapes)
+def test_bijector_properties(name, draw):
+    with x64_context():
+        bij, params, x, ctx = make_case(name, draw)
+        # A latent-scale point for the generative direction (data-scale inputs would be far out in the tails).
+        z_latent = jax.random.normal(jax.random.PRNGKey(draw["seed"] + 1), x.shape, x.dtype)
+        r = jax.jit(lambda p, x, c, zl: all_checks(bij, p, x, c, zl))(params, x, ctx, z_latent)
+
+        # Contract shapes.
+        assert r["z"].shape == x.shape and r["ld_inv"].shape == x.shape[:-1]
+        # Round trips, both ways (1e-10 relative).
+        assert_rel(r["x_back"], x, 1e-10)
+        assert_rel(r["z2"], z_latent, 1e-10)
+        # Forward and inverse log-dets are negatives at corresponding points.
+        assert_rel(r["ld_fwd"], -r["ld_inv"], 1e-10)
+        assert_rel(r["ld_fwd2"], -r["ld_inv2"], 1e-10)
+        # Against log|det J| from jacfwd + slogdet, per example (1e-8).
+        assert_rel(r["ld_inv"], r["jac_inv"], 1e-8)
+        assert_rel(r["ld_fwd2"], r["jac_fwd"], 1e-8)
+        # vmap over examples equals the batched call.
+        assert_rel(r["z_vmap"], r["z"], 1e-12)
+        assert_rel(r["ld_vmap"], r["ld_inv"], 1e-12)
+        # distrax's log_prob equals ours.
+        assert_rel(r["distrax"], r["ours"], 1e-10)
+        # Gradients are finite.
+        assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(r["grads"]))
+        # jit equals eager.
+        z_eager, ld_eager = bij.inverse(params, x, ctx)
+        assert_rel(z_eager, r["z"], 1e-12)
+        assert_rel(ld_eager, r["ld_inv"], 1e-12)
+
+
+@given(draw=shapes)
+def test_scanned_stack_equals_unrolled(draw):
+    with x64_context():
+        dim, c = draw["dim"], draw["context_dim"]
+        scanned = flows.glow(dim, 4, c, hidden=(8,))
+        unrolled = flows.glow(dim, 4, c, hidden=(8,), unroll=True)
+        _, params, x, ctx = make_case("glow_stack", draw)  # 3-step params are not reused
+        key = jax.random.PRNGKey(draw["seed"])
+        params = perturb(scanned.init(key, x, ctx), key)
+        for a, b in [(scanned.inverse(params, x, ctx), unrolled.inverse(params, x, ctx)),
+                     (scanned.forward(params, x, ctx), unrolled.forward(params, x, ctx))]:
+            np.testing.assert_allclose(a[0], b[0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(a[1], b[1], rtol=1e-12, atol=1e-12)
+        # The same parameters as an explicit Chain, with unstacked copies, give the same map.
+        chain = flows.Chain([scanned.step] * 4)
+        chain_params = tuple(jax.tree_util.tree_map(lambda a: a[k], params) for k in range(4))
+        np.testing.assert_allclose(chain.inverse(chain_params, x, ctx)[0], scanned.inverse(params, x, ctx)[0], rtol=1e-12, atol=1e-12)
+
+
+@given(draw=shapes)
+def test_actnorm_init_normalises_the_batch(draw):
+    with x64_context():
+        dim = draw["dim"]
+        x = 3.0 * jax.random.normal(jax.random.PRNGKey(draw["seed"]), (64, dim), jnp.float64) - 1.5
+        layer = flows.ActNorm(dim)
+        z, _ = layer.inverse(layer.init(None, x), x)
+        np.testing.assert_allclose(jnp.mean(z, 0), 0.0, atol=1e-10)
+        np.testing.assert_allclose(jnp.std(z, 0), 1.0, rtol=1e-5)  # eps=1e-6 on std of ~3
+
+
+def test_glow_init_normalises_data_through_the_steps():
+    """Data-dependent init runs in the normalising order: every actnorm sees its own input."""
+    with x64_context():
+        x = 5.0 * jax.random.normal(jax.random.PRNGKey(0), (256, 6), jnp.float64) + 2.0
+        flow = flows.glow(6, 3, hidden=(8,))
+        z, _ = flow.inverse(flow.init(jax.random.PRNGKey(1), x), x)
+        # Fresh couplings are identities and LU layers are rotations, so z is white to first order.
+        np.testing.assert_allclose(jnp.mean(z, 0), 0.0, atol=1e-8)
+        np.testing.assert_allclose(jnp.mean(z**2), 1.0, rtol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["sigmoid", "exp", "additive"])
+@given(draw=shapes)
+def test_fresh_coupling_is_identity_up_to_constant_scale(kind, draw):
+    """Zero-initialised last layer: shift 0 and a constant scale (sigmoid(2) for the default)."""
+    with x64_context():
+        dim, c = draw["dim"], draw["context_dim"]
+        layer = flows.AffineCoupling.with_mlp(dim, c, (16,), scale_kind=kind)
+        key = jax.random.PRNGKey(draw["seed"])
+        x = jax.random.normal(key, draw["batch"] + (dim,), jnp.float64)
+        ctx = jax.random.normal(key, draw["batch"] + (c,), jnp.float64)
+        z, ld = layer.inverse(layer.init(key, x, ctx), x, ctx)
+        s = {"sigmoid": jax.nn.sigmoid(2.0) + 1e-6, "exp": 1.0, "additive": 1.0}[kind]
+        half = dim // 2
+        np.testing.assert_array_equal(z[..., :half], x[..., :half])
+        np.testing.assert_allclose(z[..., half:], x[..., half:] * s, rtol=1e-12)
+        np.testing.assert_allclose(ld, (dim - half) * np.log(s), rtol=1e-12, atol=1e-12)
+
+
+def test_lu_init_is_a_rotation_and_log_det_is_sum_log_abs_s(x64):
+    layer = flows.LULinear(9)
+    params = layer.init(jax.random.PRNGKey(0), jnp.zeros((2, 9)))
+    w = layer.weight(params)
+    np.testing.assert_allclose(w @ w.T, np.eye(9), atol=1e-12)
+    p = perturb(params, jax.random.PRNGKey(1))
+    np.testing.assert_allclose(jnp.linalg.slogdet(layer.weight(p))[1], jnp.sum(p["log_abs_s"]), rtol=1e-12)
+    # Frozen leaves get exactly zero gradient.
+    g = jax.grad(lambda q: jnp.sum(layer.inverse(q, jnp.ones((3, 9)))[0] ** 2))(p)
+    assert float(jnp.abs(g["permutation"]).max()) == 0.0 and float(jnp.abs(g["sign"]).max()) == 0.0
+    mask = flows.trainable_mask(p)
+    assert mask["lower"] and not mask["permutation"] and not mask["sign"]
+
+
+def test_paper_size_float32_round_trip():
+    """D = 63, K = 16 in float32: the round trip stays below 1e-4 relative."""
+    dim, k, c = 63, 16, 20
+    flow = flows.glow(dim, k, c, hidden=(64,))
+    key = jax.random.PRNGKey(0)
+    x = jax.random.normal(key, (32, dim)) * 2 + 1
+    ctx = jax.random.normal(key, (32, c))
+    params = perturb(flow.init(key, x, ctx), jax.random.PRNGKey(1), scale=0.05)
+    z, _ = jax.jit(flow.inverse)(params, x, ctx)
+    x_back, _ = jax.jit(flow.forward)(params, z, ctx)
+    err = float(jnp.max(jnp.abs(x_back - x)) / jnp.max(jnp.abs(x)))
+    assert err < 1e-4, err
+
+
+@pytest.mark.parametrize("name", sorted(BIJECTORS))
+def test_bad_input_raises_named_value_error(name):
+    build, uses_context = BIJECTORS[name]
+    bij = build(6, 2 if uses_context else 0)
+    x = jnp.ones((3, 6))
+    ctx = jnp.ones((3, 2)) if uses_context else None
+    params = bij.init(jax.random.PRNGKey(0), x, ctx)
+    with pytest.raises(ValueError, match=r"\(6,\)"):
+        bij.inverse(params, jnp.ones((3, 5)), ctx)
+    with pytest.raises(ValueError, match="floating"):
+        bij.forward(params, jnp.ones((3, 6), jnp.int32), ctx)
+    if uses_context:
+        with pytest.raises(ValueError, match=r"context.*\(2,\)"):
+            bij.inverse(params, x, jnp.ones((3, 4)))
+        with pytest.raises(ValueError, match="context batch shape"):
+            bij.inverse(params, x, jnp.ones((4, 2)))
+        with pytest.raises(ValueError, match="needs a context"):
+            bij.inverse(params, x, None)
+    # Under jit the error is raised at trace time, not by XLA.
+    with pytest.raises(ValueError, match=r"\(6,\)"):
+        jax.jit(bij.inverse)(params, jnp.ones((3, 7)), ctx)

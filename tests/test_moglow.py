@@ -1,0 +1,193 @@
+"""MoGlow: exact likelihood, training/streaming agreement, sampling and encoding, errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moglow_jax.models import moglow as mg
+
+from .helpers import perturb
+
+TINY = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, lookahead=0, num_steps=3, hidden=8, dropout=0.5)
+
+
+def make(cfg, batch=2, frames=12, seed=0, scale=0.1):
+    k1, k2, k3, k4, k5 = jax.random.split(jax.random.PRNGKey(seed), 5)
+    poses = jax.random.normal(k1, (batch, frames, cfg.pose_dim))
+    controls = jax.random.normal(k2, (batch, frames, cfg.control_dim))
+    g = jax.random.normal(k5, (batch, cfg.global_dim)) if cfg.global_dim else None
+    params = perturb(mg.init(cfg, k3, poses, controls, g), k4, scale)
+    return params, poses, controls, g
+
+
+def stream_log_likelihood(cfg, params, poses, controls, g):
+    """Frame-by-frame evaluation through the streaming path."""
+    state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead], g)
+    step = jax.jit(lambda s, x, c: mg.log_prob_step(cfg, params, s, x, c))
+    out = []
+    for t in range(cfg.tau, poses.shape[1] - cfg.lookahead):
+        lp, _, state = step(state, poses[:, t], controls[:, t + cfg.lookahead])
+        out.append(lp)
+    return jnp.stack(out, axis=1)
+
+
+VARIANTS = {
+    "lstm": TINY,
+    "lstm_one_bias": replace(TINY, two_biases=False),
+    "gru": replace(TINY, network="gru"),
+    "ff": replace(TINY, network="ff"),
+    "lookahead_global": replace(TINY, lookahead=2, global_dim=4),
+    "exp_scale_no_past": replace(TINY, scale_kind="exp", tau=0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_scanned_nll_equals_streaming_evaluation(name):
+    cfg = VARIANTS[name]
+    params, poses, controls, g = make(cfg)
+    scanned = jax.jit(lambda p: mg.frame_log_likelihood(cfg, p, poses, controls, g))(params)
+    streamed = stream_log_likelihood(cfg, params, poses, controls, g)
+    assert scanned.shape == (2, 12 - cfg.tau - cfg.lookahead)
+    nll_scan = -float(jnp.mean(scanned)) / cfg.pose_dim
+    nll_stream = -float(jnp.mean(streamed)) / cfg.pose_dim
+    assert abs(nll_scan - nll_stream) <= 1e-5 * max(1.0, abs(nll_scan))
+    np.testing.assert_allclose(scanned, streamed, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["lstm", "gru", "lookahead_global"])
+def test_sample_from_latents_then_encode_returns_latents(name):
+    cfg = VARIANTS[name]
+    params, poses, controls, g = make(cfg, frames=15)
+    frames = 15 - cfg.tau - cfg.lookahead
+    latents = jax.random.normal(jax.random.PRNGKey(7), (2, frames, cfg.pose_dim))
+    decoded = jax.jit(lambda p: mg.sample_from_latents(cfg, p, latents, controls, poses[:, : cfg.tau], g))(params)
+    full = jnp.concatenate([poses[:, : cfg.tau], decoded, poses[:, : cfg.lookahead]], axis=1)  # lookahead padding
+    z = mg.encode(cfg, params, full, controls, g)
+    np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
+
+
+def test_sampling_keys_and_temperature():
+    cfg = TINY
+    params, poses, controls, _ = make(cfg, frames=20)
+    sampler = mg.make_sampler(cfg, 17)
+    x0 = poses[:, : cfg.tau]
+    a = sampler(params, jax.random.PRNGKey(1), controls, x0, 1.0)
+    b = sampler(params, jax.random.PRNGKey(1), controls, x0, 1.0)
+    c = sampler(params, jax.random.PRNGKey(2), controls, x0, 1.0)
+    assert a.shape == (2, 17, cfg.pose_dim)
+    np.testing.assert_array_equal(a, b)
+    assert float(jnp.max(jnp.abs(a - c))) > 1e-2
+    # Temperature 0 is z = 0 exactly, whatever the key.
+    t0a = sampler(params, jax.random.PRNGKey(1), controls, x0, 0.0)
+    t0b = sampler(params, jax.random.PRNGKey(9), controls, x0, 0.0)
+    np.testing.assert_array_equal(t0a, t0b)
+    zeros = mg.sample_from_latents(cfg, params, jnp.zeros((2, 17, cfg.pose_dim)), controls, x0)
+    np.testing.assert_allclose(t0a, zeros, rtol=1e-6, atol=1e-6)
+    # Lower temperature, smaller spread around the mean path.
+    spread = lambda t: float(jnp.std(sampler(params, jax.random.PRNGKey(3), controls, x0, t) - t0a))
+    assert spread(0.3) < spread(1.0)
+    with pytest.raises(ValueError, match="temperature"):
+        sampler(params, jax.random.PRNGKey(1), controls, x0, -0.5)
+    with pytest.raises(ValueError, match="temperature"):
+        mg.sample(cfg, params, jax.random.PRNGKey(1), controls, x0, float("nan"), 17)
+
+
+def test_streaming_step_equals_scanned_rollout():
+    cfg = VARIANTS["lookahead_global"]
+    params, poses, controls, g = make(cfg, frames=16)
+    n = 16 - cfg.tau - cfg.lookahead
+    key = jax.random.PRNGKey(4)
+    scanned = mg.sample(cfg, params, key, controls, poses[:, : cfg.tau], 0.8, n, g)
+    state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead], g)
+    step = jax.jit(lambda s, c, k: mg.step(cfg, params, s, c, k, 0.8))
+    out = []
+    for i, k in enumerate(jax.random.split(key, n)):
+        pose, state = step(state, controls[:, cfg.tau + cfg.lookahead + i], k)
+        out.append(pose)
+    np.testing.assert_allclose(jnp.stack(out, 1), scanned, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["additive", "sigmoid"])
+def test_fresh_model_nll_by_hand(kind):
+    """K = 1, fresh: actnorm whitens each channel of the predicted frames, the LU layer is a rotation
+    and the coupling outputs zero, so on the init batch
+    NLL/dim = 0.5 log(2 pi) + 0.5 m2 + mean_c log(std_c) - (D_b / D) log s,
+    with s = 1 (additive) or sigmoid(2) + 1e-6, and m2 the mean square of z (1 when additive)."""
+    cfg = replace(TINY, num_steps=1, scale_kind=kind, pose_dim=6)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    poses = jax.random.normal(k1, (16, 20, 6)) * jnp.array([1.0, 2.0, 0.5, 3.0, 1.5, 0.7]) + 0.3
+    controls = jax.random.normal(k2, (16, 20, 3))
+    params = mg.init(cfg, jax.random.PRNGKey(3), poses, controls)
+    got = float(mg.nll(cfg, params, poses, controls))
+    x = np.asarray(poses[:, cfg.tau :], np.float64).reshape(-1, 6)
+    log_std = np.mean(np.log(x.std(0) + 1e-6))
+    if kind == "additive":
+        s, m2 = 1.0, 1.0
+    else:
+        s = 1.0 / (1.0 + math.exp(-2.0)) + 1e-6
+        w = np.asarray(mg.LULinear(6).weight(jax.tree_util.tree_map(lambda a: a[0], params["linear"])), np.float64)
+        y = ((x - x.mean(0)) / (x.std(0) + 1e-6)) @ w.T
+        y[:, 3:] *= s
+        m2 = np.mean(y**2)
+    expected = 0.5 * math.log(2 * math.pi) + 0.5 * m2 + log_std - 0.5 * math.log(s)
+    assert abs(got - expected) < 1e-4, (got, expected)
+
+
+def test_gradients_finite_and_dropout_changes_only_past_poses():
+    cfg = TINY
+    params, poses, controls, _ = make(cfg)
+    loss, grads = jax.jit(jax.value_and_grad(lambda p, k: mg.nll(cfg, p, poses, controls, dropout_key=k)))(
+        params, jax.random.PRNGKey(0)
+    )
+    assert np.isfinite(float(loss))
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
+    assert float(jnp.max(jnp.abs(grads["net"][0]["w_ih"]))) > 0
+    # Dropout zeroes whole past-pose slots and never touches controls.
+    g0 = jnp.zeros((2, 0))
+    keep = jnp.zeros((2, 12 - cfg.tau, cfg.tau))
+    dropped = mg.conditioning(cfg, poses, controls, g0, keep)
+    full = mg.conditioning(cfg, poses, controls, g0)
+    np.testing.assert_array_equal(dropped[..., : cfg.tau * cfg.pose_dim], 0.0)
+    np.testing.assert_array_equal(dropped[..., cfg.tau * cfg.pose_dim :], full[..., cfg.tau * cfg.pose_dim :])
+    # cond_t holds x_{t-tau} .. x_{t-1}, oldest first, then c_{t-tau} .. c_{t+lambda}.
+    np.testing.assert_array_equal(full[:, 0, : cfg.pose_dim], poses[:, 0])
+    np.testing.assert_array_equal(full[:, 0, (cfg.tau - 1) * cfg.pose_dim : cfg.tau * cfg.pose_dim], poses[:, cfg.tau - 1])
+    np.testing.assert_array_equal(full[:, 0, -cfg.control_dim :], controls[:, cfg.tau])
+    # Training-mode loss differs from evaluation (dropout is really applied).
+    assert float(loss) != float(mg.nll(cfg, params, poses, controls))
+
+
+def test_paper_parameter_counts():
+    cfg = mg.preset("paper")
+    shapes = jax.eval_shape(lambda: mg.init(cfg, jax.random.PRNGKey(0), jnp.zeros((1, 11, 63)), jnp.zeros((1, 11, 3))))
+    assert mg.count_parameters(shapes) == 73_794_544
+    cfg1 = replace(cfg, two_biases=False)
+    shapes1 = jax.eval_shape(lambda: mg.init(cfg1, jax.random.PRNGKey(0), jnp.zeros((1, 11, 63)), jnp.zeros((1, 11, 3))))
+    assert mg.count_parameters(shapes1) == 73_729_008
+
+
+def test_bad_inputs_raise_clear_errors():
+    cfg = TINY
+    params, poses, controls, _ = make(cfg)
+    with pytest.raises(ValueError, match=r"poses must have shape \(batch, frames, 7\)"):
+        mg.nll(cfg, params, poses[..., :6], controls)
+    with pytest.raises(ValueError, match=r"controls must have shape \(batch, frames, 3\)"):
+        mg.nll(cfg, params, poses, controls[..., :2])
+    with pytest.raises(ValueError, match="at least tau"):
+        mg.nll(cfg, params, poses[:, :3], controls[:, :3])
+    with pytest.raises(ValueError, match="floating"):
+        mg.nll(cfg, params, poses.astype(jnp.int32), controls)
+    with pytest.raises(ValueError, match="need tau \\+ num_frames"):
+        mg.sample(cfg, params, jax.random.PRNGKey(0), controls, poses[:, : cfg.tau], 1.0, 50)
+    with pytest.raises(ValueError, match="initial_poses must have shape"):
+        mg.sample(cfg, params, jax.random.PRNGKey(0), controls, poses[:, :2], 1.0, 5)
+    with pytest.raises(ValueError, match="global_cond"):
+        mg.nll(cfg, params, poses, controls, jnp.zeros((2, 3)))
+    with pytest.raises(ValueError, match="unknown MoGlow preset"):
+        mg.preset("huge")
