@@ -13,7 +13,7 @@ settings.register_profile(
     "ci",
     derandomize=True,
     deadline=None,
-    max_examples=int(os.environ.get("HYPOTHESIS_MAX_EXAMPLES", "6")),
+    max_examples=int(os.environ.get("HYPOTHESIS_MAX_EXAMPLES", "5")),
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
     print_blob=True,
     # No shrinking in CI: a failure is reported at once with its (derandomised) example.

@@ -144,17 +144,24 @@ def test_scanned_stack_equals_unrolled(draw):
         dim, c = draw["dim"], draw["context_dim"]
         scanned = flows.glow(dim, 4, c, hidden=(8,))
         unrolled = flows.glow(dim, 4, c, hidden=(8,), unroll=True)
-        _, params, x, ctx = make_case("glow_stack", draw)  # 3-step params are not reused
-        key = jax.random.PRNGKey(draw["seed"])
-        params = perturb(scanned.init(key, x, ctx), key)
-        for a, b in [(scanned.inverse(params, x, ctx), unrolled.inverse(params, x, ctx)),
-                     (scanned.forward(params, x, ctx), unrolled.forward(params, x, ctx))]:
-            np.testing.assert_allclose(a[0], b[0], rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(a[1], b[1], rtol=1e-12, atol=1e-12)
-        # The same parameters as an explicit Chain, with unstacked copies, give the same map.
         chain = flows.Chain([scanned.step] * 4)
-        chain_params = tuple(jax.tree_util.tree_map(lambda a: a[k], params) for k in range(4))
-        np.testing.assert_allclose(chain.inverse(chain_params, x, ctx)[0], scanned.inverse(params, x, ctx)[0], rtol=1e-12, atol=1e-12)
+        key = jax.random.PRNGKey(draw["seed"])
+        x = jax.random.normal(key, draw["batch"] + (dim,), jnp.float64)
+        ctx = jax.random.normal(key, draw["batch"] + (c,), jnp.float64)
+
+        @jax.jit
+        def run(x, ctx):
+            params = perturb(scanned.init(key, x, ctx), key)
+            chain_params = tuple(jax.tree_util.tree_map(lambda a: a[k], params) for k in range(4))
+            return [
+                (scanned.inverse(params, x, ctx), unrolled.inverse(params, x, ctx), chain.inverse(chain_params, x, ctx)),
+                (scanned.forward(params, x, ctx), unrolled.forward(params, x, ctx), chain.forward(chain_params, x, ctx)),
+            ]
+
+        for scan_out, unrolled_out, chain_out in run(x, ctx):
+            for other in (unrolled_out, chain_out):
+                np.testing.assert_allclose(scan_out[0], other[0], rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(scan_out[1], other[1], rtol=1e-12, atol=1e-12)
 
 
 @given(draw=shapes)
@@ -172,9 +179,10 @@ def test_glow_init_normalises_data_through_the_steps():
     """Data-dependent init runs in the normalising order: every actnorm sees its own input."""
     with x64_context():
         x = 5.0 * jax.random.normal(jax.random.PRNGKey(0), (256, 6), jnp.float64) + 2.0
-        flow = flows.glow(6, 3, hidden=(8,))
+        flow = flows.glow(6, 3, hidden=(8,), scale_kind="additive")
         z, _ = flow.inverse(flow.init(jax.random.PRNGKey(1), x), x)
-        # Fresh couplings are identities and LU layers are rotations, so z is white to first order.
+        # Fresh additive couplings are identities and LU layers are rotations: the last actnorm's
+        # white output is rotated, so z has zero mean and a mean square of exactly 1.
         np.testing.assert_allclose(jnp.mean(z, 0), 0.0, atol=1e-8)
         np.testing.assert_allclose(jnp.mean(z**2), 1.0, rtol=1e-5)
 
@@ -189,7 +197,7 @@ def test_fresh_coupling_is_identity_up_to_constant_scale(kind, draw):
         key = jax.random.PRNGKey(draw["seed"])
         x = jax.random.normal(key, draw["batch"] + (dim,), jnp.float64)
         ctx = jax.random.normal(key, draw["batch"] + (c,), jnp.float64)
-        z, ld = layer.inverse(layer.init(key, x, ctx), x, ctx)
+        z, ld = jax.jit(lambda x, c: layer.inverse(layer.init(key, x, c), x, c))(x, ctx)
         s = {"sigmoid": jax.nn.sigmoid(2.0) + 1e-6, "exp": 1.0, "additive": 1.0}[kind]
         half = dim // 2
         np.testing.assert_array_equal(z[..., :half], x[..., :half])

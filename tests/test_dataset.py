@@ -1,0 +1,107 @@
+"""The real dataset: every clip loads and agrees with the manifest; cache, normaliser, windows."""
+
+from __future__ import annotations
+
+import csv
+import os
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from moglow_jax.data import dataset as D
+from moglow_jax.data import features as F
+from moglow_jax.data.bvh import forward_kinematics, read_bvh
+
+
+@pytest.fixture(scope="module")
+def manifest(data_dir):
+    with open(data_dir / "manifest.csv") as f:
+        return {row["file_gz"]: row for row in csv.DictReader(f)}
+
+
+def test_every_clip_of_every_split_matches_the_manifest(data_dir, manifest):
+    seen = 0
+    for split in ("train", "val", "test"):
+        for path in D.split_files(data_dir, split):
+            rel = f"ds2/{path.name}"
+            row = manifest[rel]
+            assert row["split"] == split
+            bvh = read_bvh(path)
+            assert bvh.num_frames == int(row["frames"]), rel
+            assert abs(bvh.fps - float(row["fps"])) < 1e-3, rel
+            pos = forward_kinematics(bvh) * F.CM_TO_M
+            # Bone lengths stay constant within the clip.
+            for j, joint in enumerate(bvh.joints):
+                if joint.parent > 0:
+                    length = np.linalg.norm(pos[:, j] - pos[:, joint.parent], axis=-1)
+                    assert np.ptp(length) < 1e-6 + 1e-6 * length.mean(), (rel, joint.name)
+            # Ground path length of the hips at 30 fps matches the manifest to 1%.
+            hips = pos[:, bvh.names.index("Hips")][:, [0, 2]]
+            path_len = np.sum(np.linalg.norm(np.diff(hips, axis=0), axis=-1))
+            assert abs(path_len - float(row["path_len_m"])) <= 0.01 * float(row["path_len_m"]) + 1e-3, rel
+            lab = D.labels(path)
+            assert (lab["content"], lab["style"]) == (row["content"], row["style"])
+            seen += 1
+    assert seen == len(manifest) == 962
+
+
+def test_featurised_splits_cache_and_windows(data_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path))
+    clips = D.load_split("val", data_dir)
+    assert len(list(tmp_path.glob("features-*.npz"))) == 1
+    again = D.load_split("val", data_dir)
+    for a, b in zip(clips, again):
+        np.testing.assert_array_equal(a.features.poses, b.features.poses)
+        np.testing.assert_array_equal(a.features.controls, b.features.controls)
+        assert (a.name, a.content, a.style) == (b.name, b.content, b.style)
+    # Other settings, other cache entry.
+    D.load_split("val", data_dir, D.FeatureSettings(fps=15.0))
+    assert len(list(tmp_path.glob("features-*.npz"))) == 2
+
+    aug = D.augment(clips)
+    assert len(aug) == 4 * len(clips)
+    norm = D.Normaliser.fit(aug)
+    back = D.Normaliser.from_dict(norm.to_dict())
+    np.testing.assert_allclose(back.pose_std, norm.pose_std)
+    x = np.concatenate([c.features.pose_vectors() for c in aug])
+    np.testing.assert_allclose(norm.poses(x).mean(0), 0, atol=1e-8)
+    # Mirroring makes lateral motion and turning zero-mean over the augmented set.
+    assert abs(norm.control_mean[0]) < 1e-9 and abs(norm.control_mean[2]) < 1e-9
+
+    sampler = D.WindowSampler.from_clips(aug, norm, window=40, batch_size=8, seed=3)
+    b1, b2 = sampler.batch(5), sampler.batch(5)
+    np.testing.assert_array_equal(b1["poses"], b2["poses"])
+    assert b1["poses"].shape == (8, 40, 63) and b1["controls"].shape == (8, 40, 3)
+    assert not np.array_equal(sampler.batch(6)["poses"], b1["poses"])
+    # A window is a contiguous run of one clip's normalised frames.
+    start = np.random.default_rng([3, 5]).integers(0, sampler.num_windows, 8)[0]
+    np.testing.assert_array_equal(b1["poses"][0], sampler.poses[sampler.starts[start] : sampler.starts[start] + 40])
+    # Shards of a batch partition it.
+    halves = [D.WindowSampler.from_clips(aug, norm, 40, 8, 3, shard=(i, 2)).batch(5)["poses"] for i in range(2)]
+    np.testing.assert_array_equal(np.concatenate(halves), b1["poses"])
+
+
+def test_sampler_memory_grows_with_frames_not_windows(data_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path))
+    clips = D.load_split("val", data_dir)
+    norm = D.Normaliser.fit(clips)
+    frames = sum(c.features.num_frames for c in clips)
+    tracemalloc.start()
+    sampler = D.WindowSampler.from_clips(clips, norm, window=80, batch_size=4)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    materialised = sampler.num_windows * 80 * 66 * 4
+    assert peak < 0.25 * materialised, (peak, materialised)
+    assert peak < 200 * frames * 8
+
+
+def test_missing_data_says_how_to_get_it(tmp_path, monkeypatch):
+    monkeypatch.delenv("MOGLOW_DATA", raising=False)
+    with pytest.raises(D.DataNotFoundError, match="moglow-jax download"):
+        D.split_files(tmp_path / "nowhere", "train")
+
+
+def test_data_dir_from_environment(data_dir, monkeypatch):
+    monkeypatch.setenv("MOGLOW_DATA", str(data_dir))
+    assert D.resolve_data_dir() == data_dir

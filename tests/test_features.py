@@ -1,0 +1,89 @@
+"""Features, reconstruction and augmentation, on real clips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from moglow_jax.data import features as F
+from moglow_jax.data.bvh import read_bvh
+
+from .conftest import DATA_DIR
+
+CLIPS = ["dataset-2_walk-turn-left_normal_003", "dataset-2_run_active_001", "dataset-2_walk_elderly_002"]
+
+
+@pytest.fixture(scope="module", params=CLIPS)
+def clip(request, data_dir):
+    bvh = read_bvh(data_dir / "ds2" / f"{request.param}.bvh.gz")
+    skeleton = F.Skeleton.from_bvh(bvh)
+    world = F.world_positions(bvh, skeleton, 20.0)
+    return F.featurise(world, skeleton, 20.0), world, bvh
+
+
+def test_shapes_units_and_conventions(clip):
+    feats, world, bvh = clip
+    assert feats.poses.shape[1:] == (21, 3) and feats.pose_vectors().shape[1] == 63
+    assert feats.num_frames == int(np.floor((bvh.num_frames - 1) / bvh.fps * 20 + 1e-9)) + 1
+    names = feats.skeleton.pose_joints
+    # Metres: hips around hip height; left joints on +X of the local frame; the root moves forward.
+    assert 0.6 < feats.poses[:, names.index("Hips"), 1].mean() < 1.1
+    assert feats.poses[:, names.index("UpperLeg_L"), 0].mean() > 0 > feats.poses[:, names.index("UpperLeg_R"), 0].mean()
+    assert feats.controls[:, 1].mean() > 0.02  # metres per frame forward
+
+
+def test_reconstruction_matches_resampled_world_positions(clip):
+    feats, world, _ = clip
+    assert np.max(np.abs(F.reconstruct(feats) - world)) < 1e-3  # 1 mm
+
+
+def test_turn_direction_sign():
+    """A walk-turn-left clip turns toward +dtheta (left) by about 90 degrees."""
+    bvh = read_bvh(DATA_DIR / "ds2" / f"{CLIPS[0]}.bvh.gz") if (DATA_DIR / "ds2").exists() else pytest.skip("no data")
+    feats = F.bvh_features(bvh)
+    assert 60 < np.degrees(feats.controls[1:, 2].sum()) < 120
+
+
+def test_mirror_and_reverse_are_involutions(clip):
+    feats, _, _ = clip
+    for op in (F.mirror, F.time_reverse):
+        twice = op(op(feats))
+        for a, b in [(twice.poses, feats.poses), (twice.root, feats.root), (twice.controls, feats.controls)]:
+            np.testing.assert_allclose(a, b, atol=1e-12)
+    assert not np.allclose(F.mirror(feats).poses, feats.poses)
+
+
+def test_mirrored_controls_equal_controls_recomputed_from_mirrored_trajectory(clip):
+    feats, world, _ = clip
+    m = F.mirror(feats)
+    np.testing.assert_allclose(m.controls[1:], F.controls_from_root(m.root)[1:], atol=1e-12)
+    # And mirroring the world motion then featurising gives the same as mirroring the features.
+    order = feats.skeleton.mirror_order()
+    mirrored_world = world[:, order] * np.array([-1.0, 1.0, 1.0])
+    again = F.featurise(mirrored_world, feats.skeleton, 20.0)
+    np.testing.assert_allclose(again.poses, m.poses, atol=1e-9)
+    np.testing.assert_allclose(again.controls, m.controls, atol=1e-9)
+    # The reconstruction of mirrored features is the mirrored world motion.
+    np.testing.assert_allclose(F.reconstruct(m), mirrored_world, atol=1e-9)
+
+
+def test_reversed_controls_recomputed_and_reconstruct(clip):
+    feats, world, _ = clip
+    r = F.time_reverse(feats)
+    np.testing.assert_allclose(F.reconstruct(r), world[::-1], atol=1e-9)
+    # Walking backwards: the forward displacement changes sign.
+    assert np.sign(r.controls[:, 1].mean()) == -np.sign(feats.controls[:, 1].mean())
+
+
+def test_resample_hits_original_samples():
+    x = np.arange(31, dtype=float)[:, None] * np.array([[1.0, 2.0]])
+    y = F.resample(x, 30.0, 20.0)
+    assert y.shape == (21, 2)
+    np.testing.assert_allclose(y[::2], x[::3])  # every second output frame is an input frame
+    np.testing.assert_allclose(y[1], x[1] * 1.5)
+
+
+def test_integrate_inverts_controls():
+    rng = np.random.default_rng(0)
+    root = np.cumsum(rng.normal(size=(50, 3)) * [0.05, 0.05, 0.1], axis=0)
+    np.testing.assert_allclose(F.integrate_controls(F.controls_from_root(root), root[0]), root, atol=1e-12)
