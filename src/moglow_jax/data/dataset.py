@@ -162,20 +162,46 @@ def augment(clips: list[Clip], mirrored: bool = True, reversed_: bool = True) ->
     return out
 
 
+#: Pose features that never vary (the hips' local x and z: the root *is* the projected hips) would give
+#: the flow a singular density and an unbounded likelihood. They are normalised with this scale (metres)
+#: and jittered with unit Gaussian noise in normalised units (1 mm) in training and evaluation windows.
+CONSTANT_FEATURE_JITTER_M = 1e-3
+
+
 @dataclass
 class Normaliser:
-    """Per-feature mean and standard deviation (poses: D values, controls: C values), saved with a model."""
+    """Per-feature mean and standard deviation (poses: D values, controls: C values), saved with a model.
+
+    ``constant``: pose features with no variance in the fitting data (see :data:`CONSTANT_FEATURE_JITTER_M`).
+    """
 
     pose_mean: np.ndarray
     pose_std: np.ndarray
     control_mean: np.ndarray
     control_std: np.ndarray
+    constant: np.ndarray = None
+
+    def __post_init__(self):
+        if self.constant is None:
+            self.constant = np.zeros(len(self.pose_mean), bool)
+        self.constant = np.asarray(self.constant, bool)
 
     @classmethod
     def fit(cls, clips: list[Clip], eps: float = 1e-4) -> "Normaliser":
         poses = np.concatenate([c.features.pose_vectors() for c in clips])
         controls = np.concatenate([c.features.controls for c in clips])
-        return cls(poses.mean(0), np.maximum(poses.std(0), eps), controls.mean(0), np.maximum(controls.std(0), eps))
+        std = poses.std(0)
+        constant = std < 1e-9
+        std = np.where(constant, CONSTANT_FEATURE_JITTER_M, np.maximum(std, eps))
+        return cls(poses.mean(0), std, controls.mean(0), np.maximum(controls.std(0), eps), constant)
+
+    def jitter(self, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Unit noise (normalised units) on the constant features; other features untouched."""
+        if not self.constant.any():
+            return poses
+        poses = poses.copy()
+        poses[..., self.constant] += rng.standard_normal(poses[..., self.constant].shape).astype(poses.dtype)
+        return poses
 
     def poses(self, x):
         return (x - self.pose_mean) / self.pose_std
@@ -215,6 +241,7 @@ class WindowSampler:
     batch_size: int
     seed: int = 0
     shard: tuple[int, int] = (0, 1)  # (index, count): each process takes its slice of every batch
+    normaliser: Normaliser | None = None
     _index: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -232,32 +259,39 @@ class WindowSampler:
         starts = np.concatenate([o + np.arange(n - window + 1) for o, n in zip(offsets, lengths)])
         style = np.repeat([STYLES.index(c.style) if c.style in STYLES else 0 for c in usable], lengths)
         content = np.repeat([CONTENTS.index(c.content) if c.content in CONTENTS else 0 for c in usable], lengths)
-        return cls(poses, controls, starts, style, content, window, batch_size, seed, tuple(shard))
+        return cls(poses, controls, starts, style, content, window, batch_size, seed, tuple(shard), normaliser)
 
     @property
     def num_windows(self) -> int:
         return len(self.starts)
 
     def batch(self, step: int) -> dict:
-        rng = np.random.default_rng([self.seed, step])
+        rng = np.random.default_rng([self.seed, step % 2**32])  # step -1: the init batch
         chosen = self.starts[rng.integers(0, len(self.starts), self.batch_size)]
+        idx = chosen[:, None] + self._index[None, :]
+        poses = self.poses[idx]
+        if self.normaliser is not None:
+            poses = self.normaliser.jitter(poses, rng)
         i, n = self.shard
         per = self.batch_size // n
-        chosen = chosen[i * per : (i + 1) * per]
-        idx = chosen[:, None] + self._index[None, :]
-        return {"poses": self.poses[idx], "controls": self.controls[idx], "style": self.style[chosen], "content": self.content[chosen]}
+        sl = slice(i * per, (i + 1) * per)
+        chosen, idx, poses = chosen[sl], idx[sl], poses[sl]
+        return {"poses": poses, "controls": self.controls[idx], "style": self.style[chosen], "content": self.content[chosen]}
 
 
-def all_windows(clips: list[Clip], normaliser: Normaliser, window: int, hop: int | None = None) -> dict:
-    """Every window of a split with a hop (default: non-overlapping), for evaluation."""
+def all_windows(clips: list[Clip], normaliser: Normaliser, window: int, hop: int | None = None, seed: int = 1234) -> dict:
+    """Every window of a split with a hop (default: non-overlapping), for evaluation (constant features
+    jittered with a fixed seed, so every model sees the same windows)."""
     hop = hop or window
-    poses, controls = [], []
+    poses, controls, styles = [], [], []
     for c in clips:
         p = normaliser.poses(c.features.pose_vectors()).astype(np.float32)
         u = normaliser.controls(c.features.controls).astype(np.float32)
         for s in range(0, c.features.num_frames - window + 1, hop):
             poses.append(p[s : s + window])
             controls.append(u[s : s + window])
+            styles.append(STYLES.index(c.style) if c.style in STYLES else 0)
     if not poses:
         raise ValueError(f"no clip has the {window} frames an evaluation window needs")
-    return {"poses": np.stack(poses), "controls": np.stack(controls)}
+    jittered = normaliser.jitter(np.stack(poses), np.random.default_rng(seed))
+    return {"poses": jittered, "controls": np.stack(controls), "style": np.array(styles)}
