@@ -265,14 +265,15 @@ class WindowSampler:
     def num_windows(self) -> int:
         return len(self.starts)
 
-    def batch(self, step: int) -> dict:
+    def batch(self, step: int, whole: bool = False) -> dict:
+        """Batch ``step`` (this process's shard of it, or the whole batch with ``whole=True``)."""
         rng = np.random.default_rng([self.seed, step % 2**32])  # step -1: the init batch
         chosen = self.starts[rng.integers(0, len(self.starts), self.batch_size)]
         idx = chosen[:, None] + self._index[None, :]
         poses = self.poses[idx]
         if self.normaliser is not None:
             poses = self.normaliser.jitter(poses, rng)
-        i, n = self.shard
+        i, n = (0, 1) if whole else self.shard
         per = self.batch_size // n
         sl = slice(i * per, (i + 1) * per)
         chosen, idx, poses = chosen[sl], idx[sl], poses[sl]

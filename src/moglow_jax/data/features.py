@@ -203,3 +203,18 @@ def time_reverse(features: Features) -> Features:
     recomputed from the reversed root trajectory. Applied twice it is the identity."""
     root = features.root[::-1].copy()
     return replace(features, poses=features.poses[::-1].copy(), root=root, controls=controls_from_root(root))
+
+
+#: Parent of each pose joint of the Bandai-Namco skeleton (``None`` for the hips), for drawing bones.
+BANDAI_PARENTS = {
+    "Hips": None, "Spine": "Hips", "Chest": "Spine", "Neck": "Chest", "Head": "Neck",
+    "Shoulder_L": "Chest", "UpperArm_L": "Shoulder_L", "LowerArm_L": "UpperArm_L", "Hand_L": "LowerArm_L",
+    "Shoulder_R": "Chest", "UpperArm_R": "Shoulder_R", "LowerArm_R": "UpperArm_R", "Hand_R": "LowerArm_R",
+    "UpperLeg_L": "Hips", "LowerLeg_L": "UpperLeg_L", "Foot_L": "LowerLeg_L", "Toes_L": "Foot_L",
+    "UpperLeg_R": "Hips", "LowerLeg_R": "UpperLeg_R", "Foot_R": "LowerLeg_R", "Toes_R": "Foot_R",
+}
+
+
+def parent_indices(joint_names) -> list[int]:
+    names = list(joint_names)
+    return [-1 if BANDAI_PARENTS.get(n) is None else names.index(BANDAI_PARENTS[n]) for n in names]

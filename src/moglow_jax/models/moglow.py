@@ -245,27 +245,36 @@ def _normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array):
     return z, log_det
 
 
-def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None):
+def dropout_mask(cfg: MoGlowConfig, key, batch: int, frames: int) -> Array:
+    """Data dropout: ``(batch, T, tau)`` booleans, False (drop) with probability ``cfg.dropout`` for each
+    past-pose slot of each predicted frame of windows of ``frames`` frames."""
+    t = frames - cfg.tau - cfg.lookahead
+    return jax.random.bernoulli(key, 1.0 - cfg.dropout, (batch, t, cfg.tau))
+
+
+def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None):
     """``log p(x_t | ...)`` in nats for every predicted frame, ``(batch, T)``.
 
-    ``dropout_key``: training mode, each past-pose slot of each frame is zeroed with probability
-    ``cfg.dropout``; ``None`` (default): evaluation, no dropout.
+    Training mode: ``dropout_key`` (each past-pose slot of each frame zeroed with probability
+    ``cfg.dropout``) or an explicit ``pose_keep`` mask from :func:`dropout_mask`. Neither (default):
+    evaluation, no dropout.
     """
     poses, controls, global_cond = _check_window(cfg, poses, controls, global_cond)
     b, n, _ = poses.shape
     t = n - cfg.tau - cfg.lookahead
-    keep = None
-    if dropout_key is not None and cfg.dropout > 0 and cfg.tau > 0:
-        keep = jax.random.bernoulli(dropout_key, 1.0 - cfg.dropout, (b, t, cfg.tau))
+    keep = pose_keep
+    if keep is None and dropout_key is not None and cfg.dropout > 0 and cfg.tau > 0:
+        keep = dropout_mask(cfg, dropout_key, b, n)
     cond = lax.stop_gradient(conditioning(cfg, poses, controls, global_cond, keep))
     x = poses[:, cfg.tau : cfg.tau + t]
     z, log_det = _normalise_window(cfg, params, x, cond)
     return standard_normal_log_prob(z) + log_det
 
 
-def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None) -> Array:
+def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None) -> Array:
     """Mean negative log-likelihood in nats per dimension (the training loss)."""
-    return -jnp.mean(frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key)) / cfg.pose_dim
+    ll = frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key, pose_keep=pose_keep)
+    return -jnp.mean(ll) / cfg.pose_dim
 
 
 def nats_per_dim_to_bits_per_frame(nats_per_dim, pose_dim: int):

@@ -5,6 +5,10 @@ needs besides the predicted ones; ``init(cfg, key, batch)``; ``loss(cfg, params,
 mode, mean nats per dimension, or the training objective of a non-probabilistic baseline) and
 ``eval_nll(cfg, params, batch)`` (nats per dimension, dropout off; ``None`` where a model has no likelihood).
 ``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)``.
+
+``noise(cfg, key, batch_size, frames)`` draws the training randomness (data-dropout masks) for a whole
+batch up front, as a pytree with a leading batch axis; ``loss`` then takes it instead of a key. Drawing it
+globally makes a data-parallel step (each device one slice of the batch) equal to a single-device step.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ class ModelSpec:
     init: Callable
     loss: Callable
     eval_nll: Callable | None
+    noise: Callable = lambda cfg, key, batch, frames: {}
     frame_multiple: Callable[[Any], int] = lambda cfg: 1  # predicted frames must be a multiple of this
 
 
@@ -34,8 +39,11 @@ def _moglow_spec() -> ModelSpec:
         presets=moglow.PRESETS,
         context_frames=lambda cfg: cfg.tau + cfg.lookahead,
         init=lambda cfg, key, b: moglow.init(cfg, key, b["poses"], b["controls"], b.get("global_cond")),
-        loss=lambda cfg, p, b, key: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond"), dropout_key=key),
+        loss=lambda cfg, p, b, noise: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond"), pose_keep=noise.get("keep")),
         eval_nll=lambda cfg, p, b: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond")),
+        noise=lambda cfg, key, batch, frames: (
+            {"keep": moglow.dropout_mask(cfg, key, batch, frames)} if cfg.dropout > 0 and cfg.tau > 0 else {}
+        ),
     )
 
 

@@ -47,8 +47,8 @@ def initialize_distributed(coordinator: str | None = None, num_processes: int | 
         return
     num_processes = int(num_processes or os.environ["JAX_NUM_PROCESSES"])
     process_id = int(process_id if process_id is not None else os.environ["JAX_PROCESS_ID"])
-    if jax.default_backend() == "cpu" or os.environ.get("JAX_PLATFORMS", "") == "cpu":
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # CPU collectives across processes (harmless on accelerators); must not touch the backend before initialize.
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
 
 
@@ -86,15 +86,32 @@ def _model_batch(cfg: TrainConfig, raw: dict) -> dict:
 # ------------------------------------------------------------------------------------------ steps
 
 
-def make_train_step(cfg: TrainConfig, optimizer):
+def make_train_step(cfg: TrainConfig, optimizer, mesh=None):
+    """``(state, batch) -> (state, loss, finite)``. With a mesh, each device computes the loss and gradient
+    of its slice of the batch (``shard_map``) and one ``pmean`` combines them: collectives stay outside the
+    time and flow-step loops. A step whose loss, gradient or new parameters are not finite is not applied."""
     spec = registry.spec(cfg.model_type)
+
+    def local_loss_and_grad(params, batch, noise):
+        loss, grads = jax.value_and_grad(lambda p: spec.loss(cfg.model, p, batch, noise))(params)
+        if mesh is not None:
+            loss, grads = jax.lax.pmean((loss, grads), "data")
+        return loss, grads
+
+    if mesh is not None:
+        local_loss_and_grad = jax.shard_map(
+            local_loss_and_grad, mesh=mesh, in_specs=(P(), P("data"), P("data")), out_specs=(P(), P()), check_vma=False
+        )
 
     def train_step(state, batch):
         key = jax.random.fold_in(state["key"], state["step"])
-        loss, grads = jax.value_and_grad(lambda p: spec.loss(cfg.model, p, batch, key))(state["params"])
+        b, n = batch["poses"].shape[:2]
+        noise = spec.noise(cfg.model, key, b, n)
+        loss, grads = local_loss_and_grad(state["params"], batch, noise)
         updates, opt_state = optimizer.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)
-        finite = jnp.isfinite(loss) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))
+        all_finite = lambda tree: jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(tree)]))
+        finite = jnp.isfinite(loss) & all_finite(grads) & all_finite(params)
         keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)
         new_state = {
             "params": keep(params, state["params"]),
@@ -145,7 +162,7 @@ def restore_latest(run_dir: Path, state_like):
     step = mngr.latest_step()
     if step is None:
         raise TrainingError(f"no checkpoint to resume from in {Path(run_dir) / 'checkpoints'}")
-    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, state_like)
+    abstract = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), state_like)
     return mngr.restore(step, args=ocp.args.StandardRestore(abstract))
 
 
@@ -251,7 +268,7 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     spec = registry.spec(cfg.model_type)
     optimizer = make_optimizer(cfg.peak_lr, cfg.warmup, cfg.floor_lr, cfg.clip_value, cfg.clip_norm)
     key = jax.random.PRNGKey(cfg.seed)
-    init_batch = jax.device_get(global_batch(sampler.batch(-1))) if jax.process_count() == 1 else _model_batch(cfg, sampler.batch(-1))
+    init_batch = _model_batch(cfg, sampler.batch(-1, whole=True))  # the same on every process
     params = jax.jit(lambda k, b: spec.init(cfg.model, k, b))(jax.random.fold_in(key, 1), init_batch)
     state = {"params": params, "opt_state": optimizer.init(params), "step": jnp.zeros((), jnp.int32), "key": key}
     state = jax.device_put(state, replicated)
@@ -260,7 +277,7 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
         state = jax.device_put(restore_latest(run_dir, state), replicated)
     import orbax.checkpoint as ocp
 
-    step_fn = jax.jit(make_train_step(cfg, optimizer), donate_argnums=0, out_shardings=(replicated, replicated, replicated))
+    step_fn = jax.jit(make_train_step(cfg, optimizer, mesh), donate_argnums=0, out_shardings=(replicated, replicated, replicated))
     eval_fn = make_eval(cfg)
 
     stop = {"signal": None}
@@ -279,11 +296,15 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     def save(step_value: int):
         if mngr.latest_step() == step_value:
             return
-        mngr.save(step_value, args=ocp.args.StandardSave(state), force=True)
+        # The state is replicated: save one host copy (orbax writes numpy leaves from the primary process).
+        host = jax.tree_util.tree_map(lambda x: np.asarray(x.addressable_data(0)), state)
+        mngr.save(step_value, args=ocp.args.StandardSave(host), force=True)
         mngr.wait_until_finished()
 
     metrics = open(run_dir / "metrics.jsonl", "a") if primary else None
     step = int(state["step"])
+    if mngr.latest_step() is None:
+        save(step)  # the initial state, so a run that fails at once still has a good checkpoint
     start_step = step
     bar = _Progress(cfg.steps, step, progress)
     status = "finished"

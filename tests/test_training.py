@@ -1,0 +1,155 @@
+"""Training: exact resume, data-parallel sharding, multi-process, non-finite stop, configuration, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from moglow_jax import cli
+from moglow_jax.training import trainer
+from moglow_jax.training.config import build_config
+from moglow_jax.training.optim import noam_schedule
+
+QUICK = ["steps=6", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "num_steps=2", "val_every=3",
+         "val_windows=8", "checkpoint_every=2", "log_every=1", "warmup=3"]
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cache")
+    os.environ["MOGLOW_CACHE"] = str(path)
+    yield path
+    os.environ.pop("MOGLOW_CACHE", None)
+
+
+def leaves(state):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(state["params"]))]
+
+
+def test_resumed_run_equals_uninterrupted(data_dir, cache, tmp_path):
+    cfg = build_config("tiny", QUICK)
+    full = trainer.train(cfg, tmp_path / "full", data_dir, progress=False)
+    part = trainer.train(cfg, tmp_path / "part", data_dir, progress=False, stop_after=3)
+    assert part["status"] == "interrupted" and part["step"] == 3
+    with pytest.raises(trainer.TrainingError, match="--resume"):
+        trainer.train(cfg, tmp_path / "part", data_dir, progress=False)
+    rest = trainer.train(cfg, tmp_path / "part", data_dir, progress=False, resume=True)
+    assert rest["step"] == full["step"] == 6
+    for a, b in zip(leaves(full["state"]), leaves(rest["state"])):
+        np.testing.assert_array_equal(a, b)
+    assert rest["loss"] == full["loss"]
+    # Metrics, curves and the last k checkpoints are there.
+    rows = [json.loads(l) for l in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "loss" in r] == [1, 2, 3, 4, 5, 6]
+    assert any("val_nll" in r for r in rows)
+    assert (tmp_path / "full" / "curves.png").stat().st_size > 1000
+    kept = sorted(int(p.name) for p in (tmp_path / "full" / "checkpoints").iterdir() if p.name.isdigit())
+    assert kept == [2, 4, 6]  # keep_checkpoints=3 of the tiny preset (step 0 rotated out)
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(data_dir, cache, tmp_path):
+    cfg = build_config("tiny", QUICK + ["peak_lr=1e30", "clip_value=0", "clip_norm=0", "warmup=1"])
+    with pytest.raises(trainer.TrainingError, match="non-finite"):
+        trainer.train(cfg, tmp_path / "boom", data_dir, progress=False)
+    cfg_params, params, _ = trainer.load_params(tmp_path / "boom")
+    assert all(np.all(np.isfinite(np.asarray(p))) for p in jax.tree_util.tree_leaves(params))
+
+
+def test_configuration_overrides_and_errors():
+    cfg = build_config("tiny", ["hidden=12", "model.num_steps=3", "steps=7", "mirror=false"])
+    assert (cfg.model.hidden, cfg.model.num_steps, cfg.steps, cfg.mirror) == (12, 3, 7, False)
+    with pytest.raises(ValueError, match="unknown setting 'hiden'"):
+        build_config("tiny", ["hiden=3"])
+    with pytest.raises(ValueError, match="key=value"):
+        build_config("tiny", ["hidden"])
+    with pytest.raises(ValueError, match="unknown preset"):
+        build_config("huge")
+    paper = build_config("paper")
+    assert (paper.batch_size, paper.steps, paper.peak_lr, paper.warmup, paper.floor_lr, paper.clip_value, paper.clip_norm) == (
+        100, 80_000, 1e-3, 1000, 1e-4, 5.0, 100.0)
+    assert paper.model.hidden == 512 and paper.model.num_steps == 16
+
+
+def test_noam_schedule_shape():
+    s = noam_schedule(1e-3, 100, 1e-4)
+    lr = np.array([float(s(i)) for i in range(0, 100000, 50)])
+    peak = int(np.argmax(lr)) * 50
+    assert 90 <= peak <= 110 and abs(lr.max() - 1e-3) < 2e-5
+    assert np.all(np.diff(lr[: peak // 50]) > 0) and np.all(np.diff(lr[peak // 50 + 1 :]) <= 1e-12)
+    assert abs(lr[-1] - 1e-4) < 1e-9  # the floor
+
+
+def _worker(args, env_extra, timeout=600):
+    env = dict(os.environ, **env_extra)
+    env["PYTHONPATH"] = str(HERE.parent) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.Popen([sys.executable, "-m", "tests.train_worker", *args], env=env, cwd=HERE.parent,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _finish(proc, timeout=600):
+    out, _ = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, out[-3000:]
+
+
+def _compare(a, b, rtol):
+    za, zb = np.load(a), np.load(b)
+    np.testing.assert_allclose(za["loss"], zb["loss"], rtol=rtol)
+    keys = [k for k in za.files if k.startswith("arr_")]
+    assert keys and keys == [k for k in zb.files if k.startswith("arr_")]
+    for k in keys:
+        np.testing.assert_allclose(za[k], zb[k], rtol=rtol, atol=rtol)
+
+
+def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, tmp_path):
+    single = _worker([str(tmp_path / "r1"), str(tmp_path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""})
+    _finish(single)
+    multi = _worker([str(tmp_path / "r4"), str(tmp_path / "four.npz"), str(data_dir), *QUICK],
+                    {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+    _finish(multi)
+    assert int(np.load(tmp_path / "four.npz")["devices"]) == 4
+    _compare(tmp_path / "one.npz", tmp_path / "four.npz", 2e-4)
+
+
+def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    single = _worker([str(tmp_path / "s"), str(tmp_path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""})
+    _finish(single)
+    procs = [
+        _worker([str(tmp_path / "m"), str(tmp_path / "two.npz"), str(data_dir), *QUICK],
+                {"XLA_FLAGS": "", "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+                 "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(i)})
+        for i in range(2)
+    ]
+    for p in procs:
+        _finish(p)
+    assert int(np.load(tmp_path / "two.npz")["devices"]) == 2
+    _compare(tmp_path / "one.npz", tmp_path / "two.npz", 2e-4)
+
+
+def test_cli_train_then_sample(data_dir, cache, tmp_path):
+    run = tmp_path / "run"
+    rc = cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sum((["--set", o] for o in QUICK), [])])
+    assert rc == 0
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["model"]["hidden"] == 8 and saved["steps"] == 6
+    out = tmp_path / "sample"
+    rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "40", "--render-frames", "10", "--samples", "2"])
+    assert rc == 0
+    z = np.load(out / "samples.npz")
+    assert z["world_positions"].shape == (2, 40 + 10, 21, 3)
+    # The root follows the requested path: the hips' ground track matches the path's root.
+    np.testing.assert_allclose(z["world_positions"][0, :, 0, [0, 2]].T, z["root"][:, :2], atol=1e-9)
+    assert (out / "sample.gif").stat().st_size > 1000 and (out / "sample.png").stat().st_size > 1000
+    assert cli.main(["sample", "--run", str(run), "--out", str(out), "--temperature", "-1"]) == 2
+    assert cli.main(["train", "--preset", "tiny", "--run", str(tmp_path / "x"), "--set", "nonsense=1"]) == 2

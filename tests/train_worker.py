@@ -1,0 +1,19 @@
+"""Subprocess entry for the distributed tests: train a few steps, write the final params (process 0)."""
+
+import sys
+
+import jax
+import numpy as np
+
+from moglow_jax.training import trainer
+from moglow_jax.training.config import build_config
+
+if __name__ == "__main__":
+    run_dir, out, data = sys.argv[1], sys.argv[2], sys.argv[3]
+    overrides = sys.argv[4:]
+    trainer.initialize_distributed()
+    cfg = build_config("tiny", overrides)
+    result = trainer.train(cfg, run_dir, data, progress=False)
+    params = jax.tree_util.tree_leaves(result["state"]["params"])
+    if jax.process_index() == 0:
+        np.savez(out, loss=result["loss"], devices=len(jax.devices()), *[np.asarray(jax.device_get(p)) for p in params])
