@@ -67,6 +67,9 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     train = D.augment(train, cfg.mirror, cfg.reverse)
     normaliser = normaliser or D.Normaliser.fit(train)
     spec = registry.spec(cfg.model_type)
+    multiple = spec.frame_multiple(cfg.model)
+    if cfg.window_frames % multiple:
+        raise ValueError(f"window_frames={cfg.window_frames} must be a multiple of {multiple} for {cfg.model_type}")
     window = cfg.window_frames + spec.context_frames(cfg.model)
     shard = (jax.process_index(), jax.process_count())
     sampler = D.WindowSampler.from_clips(train, normaliser, window, cfg.batch_size, cfg.seed, shard)
