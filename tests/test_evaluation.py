@@ -1,0 +1,73 @@
+"""Motion metrics on motions with known answers, and the evaluate command end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from moglow_jax import cli
+from moglow_jax.evaluation import metrics as M
+
+
+def test_foot_skating_detects_sliding_contacts():
+    fps = 20.0
+    f = 40
+    world = np.zeros((f, 2, 3))
+    world[:, :, 1] = 0.043  # planted toes
+    world[:, 1, 0] = np.arange(f) * 0.5 / fps  # toe 1 slides at 0.5 m/s
+    out = M.foot_skating(world, fps, [0, 1])
+    assert out["contact_pairs"] == 2 * (f - 1)
+    assert out["skate_fraction"] == pytest.approx(0.5)
+    assert out["contact_speed_ms"] == pytest.approx(0.25)
+    world[:, :, 1] = 0.2  # lifted: no contact at all
+    assert M.foot_skating(world, fps, [0, 1])["contact_pairs"] == 0
+
+
+def test_jerk_of_a_cubic_is_six_times_its_coefficient():
+    fps = 30.0
+    t = np.arange(50) / fps
+    world = np.zeros((50, 1, 3))
+    world[:, 0, 0] = 2.0 * t**3
+    assert M.jerk(world, fps) == pytest.approx(12.0, rel=1e-6)
+
+
+def test_frechet_distance_and_diversity():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(4000, 3))
+    assert M.frechet_distance(a, a) == pytest.approx(0.0, abs=1e-9)
+    shifted = M.frechet_distance(a, a + np.array([1.0, 2.0, 0.0]))
+    assert shifted == pytest.approx(5.0, rel=1e-6)
+    scaled = M.frechet_distance(a, 2 * a)  # tr(C) + tr(4C) - 2 tr(2C) = tr(C) ~ 3
+    assert scaled == pytest.approx(3.0, rel=0.1)
+    same = np.repeat(rng.normal(size=(1, 10, 2, 3)), 3, axis=0)
+    assert M.diversity(same) < 1e-12
+    assert M.diversity(same + rng.normal(size=same.shape)) > 0.5
+
+
+QUICK = ["steps=3", "batch_size=4", "window_frames=16", "max_clips=4", "hidden=8", "val_every=100",
+         "val_windows=4", "checkpoint_every=100", "log_every=1"]
+
+
+def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path / "cache"))
+    runs = []
+    for model in ("moglow", "lstm_mse"):
+        run = tmp_path / model
+        args = ["train", "--preset", "tiny", "--model-type", model, "--data", str(data_dir), "--run", str(run), "--quiet"]
+        extra = ["num_steps=2"] if model == "moglow" else []
+        assert cli.main(args + sum((["--set", o] for o in QUICK + extra), [])) == 0
+        runs.append(str(run))
+    out = tmp_path / "eval"
+    assert cli.main(["evaluate", "--runs", *runs, "--data", str(data_dir), "--split", "val", "--max-clips", "2",
+                     "--samples", "2", "--out", str(out)]) == 0
+    summary = json.loads((out / "metrics.json").read_text())
+    table = summary["table"]
+    assert set(table) == {"real data", "moglow (moglow)", "lstm_mse (lstm_mse)"}
+    assert table["moglow (moglow)"]["nll_nats_per_dim"] is not None and table["lstm_mse (lstm_mse)"]["nll_nats_per_dim"] is None
+    assert table["lstm_mse (lstm_mse)"]["diversity_m"] < 1e-9  # deterministic
+    assert table["moglow (moglow)"]["diversity_m"] > 0.0
+    assert 0.0 <= table["real data"]["skate_fraction"] < 0.2
+    assert "| real data |" in (out / "report.md").read_text()
