@@ -191,3 +191,17 @@ def test_bad_inputs_raise_clear_errors():
         mg.nll(cfg, params, poses, controls, jnp.zeros((2, 3)))
     with pytest.raises(ValueError, match="unknown MoGlow preset"):
         mg.preset("huge")
+
+
+@pytest.mark.parametrize("network", ["lstm", "gru"])
+def test_wavefront_schedule_equals_sequential(network):
+    """The optimised training schedule computes exactly the sequential one (values and gradients)."""
+    cfg = replace(TINY, network=network, num_steps=4)
+    params, poses, controls, _ = make(cfg, frames=14)
+    seq = replace(cfg, schedule="sequential")
+    f = lambda c: jax.jit(jax.value_and_grad(lambda p: mg.nll(c, p, poses, controls, dropout_key=jax.random.PRNGKey(1))))(params)
+    (a, ga), (b, gb) = f(cfg), f(seq)
+    np.testing.assert_allclose(a, b, rtol=1e-6)
+    for x, y in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-6)
+    np.testing.assert_allclose(mg.encode(cfg, params, poses, controls), mg.encode(seq, params, poses, controls), rtol=1e-5, atol=1e-5)

@@ -153,3 +153,25 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path):
     assert (out / "sample.gif").stat().st_size > 1000 and (out / "sample.png").stat().st_size > 1000
     assert cli.main(["sample", "--run", str(run), "--out", str(out), "--temperature", "-1"]) == 2
     assert cli.main(["train", "--preset", "tiny", "--run", str(tmp_path / "x"), "--set", "nonsense=1"]) == 2
+
+
+def test_train_step_compiles_once():
+    """New batches of the same shape reuse the compiled step (no recompilation between steps)."""
+    import jax.numpy as jnp
+
+    from moglow_jax.models import moglow
+    from moglow_jax.training.optim import make_optimizer
+
+    cfg = build_config("tiny", ["hidden=8", "num_steps=2"])
+    opt = make_optimizer(1e-3, 10, 1e-4, 5.0, 100.0)
+    step = jax.jit(trainer.make_train_step(cfg, opt), donate_argnums=0)
+    poses = jax.random.normal(jax.random.PRNGKey(0), (4, 20, 63))
+    controls = jax.random.normal(jax.random.PRNGKey(1), (4, 20, 3))
+    params = moglow.init(cfg.model, jax.random.PRNGKey(2), poses, controls)
+    state = {"params": params, "opt_state": opt.init(params), "step": jnp.zeros((), jnp.int32), "key": jax.random.PRNGKey(3)}
+    for i in range(3):
+        batch = {"poses": poses + i, "controls": controls * i}
+        state, loss, ok = step(state, batch)
+        assert bool(ok)
+    assert step._cache_size() == 1
+    assert int(state["step"]) == 3

@@ -54,6 +54,14 @@ class MoGlowConfig:
     two_biases: bool = True
     scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
     global_dim: int = 0
+    #: How training evaluates a window: ``wavefront`` (default) runs one loop of ``T + K - 1`` iterations in
+    #: which every flow step advances one frame at once (step k on frame i - k), batching the K steps'
+    #: recurrent cells into one matrix product; ``sequential`` scans the steps and, inside each, the time.
+    #: Both compute the same function (a test pins it); the wavefront has ~K*layers times fewer loop iterations.
+    schedule: Literal["wavefront", "sequential"] = "wavefront"
+    #: Rematerialise the wavefront body in the backward pass, saving only matrix-product outputs
+    #: (``jax.checkpoint`` with ``dots_saveable``): less memory for a little recomputed elementwise work.
+    remat: bool = False
 
     def __post_init__(self):
         for name in ("pose_dim", "control_dim", "num_steps", "hidden", "num_layers"):
@@ -65,6 +73,8 @@ class MoGlowConfig:
             raise ValueError(f"MoGlowConfig.dropout must be in [0, 1), got {self.dropout}")
         if self.network not in recurrent.GATES:
             raise ValueError(f"MoGlowConfig.network must be one of {sorted(recurrent.GATES)}, got {self.network!r}")
+        if self.schedule not in ("wavefront", "sequential"):
+            raise ValueError(f"MoGlowConfig.schedule must be 'wavefront' or 'sequential', got {self.schedule!r}")
 
     @property
     def split(self) -> int:
@@ -229,6 +239,70 @@ def count_parameters(params) -> int:
 
 
 def _normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array):
+    if cfg.schedule == "wavefront" and cfg.network != "ff":
+        return _normalise_window_wavefront(cfg, params, x, cond)
+    return _normalise_window_sequential(cfg, params, x, cond)
+
+
+def _normalise_window_wavefront(cfg: MoGlowConfig, params, x: Array, cond: Array):
+    """The K steps over all frames as a wavefront: iteration ``i`` runs step ``k`` on frame ``i - k`` for all
+    k at once. Step k's frame t needs step k-1's output at frame t (made at iteration i-1) and its own
+    recurrent state at frame t-1 (also iteration i-1), so T + K - 1 iterations suffice; each batches the K
+    steps' actnorm, LU map, recurrent cells and coupling into batched matrix products."""
+    b, t_len, d = x.shape
+    k_steps, split = cfg.num_steps, cfg.split
+    an, net, out = params["actnorm"], params["net"], params["out"]
+    w = jax.vmap(LULinear(d).weight)(params["linear"])  # (K, D, D), once per call
+    lu_ld = jnp.sum(params["linear"]["log_abs_s"], axis=-1)  # (K,)
+    an_ld = jnp.sum(an["logs"], axis=-1)
+    # Biases broadcast over the batch axis of (K, B, features) activations.
+    layers = [{n: (v[:, None, :] if v.ndim == 2 else v) for n, v in layer.items()} for layer in net]
+    w0 = layers[0]["w_ih"]
+    w_a, w_c = w0[:, :split], w0[:, split:]
+    x_t = jnp.swapaxes(x, 0, 1)  # (T, B, D)
+    cond_t = jnp.swapaxes(cond, 0, 1)  # (T, B, Dc)
+    steps = jnp.arange(k_steps)
+    hidden = cfg.hidden
+    n_layers = len(net)
+    zeros = jnp.zeros((k_steps, n_layers, b, hidden), x.dtype)
+
+    def body(carry, i):
+        prev, h, c = carry
+        frame = jnp.clip(i - steps, 0, t_len - 1)  # the frame each step works on
+        valid = ((i - steps) >= 0) & ((i - steps) < t_len)
+        inp = jnp.concatenate([x_t[jnp.minimum(i, t_len - 1)][None], prev[:-1]], axis=0)  # (K, B, D)
+        y = (inp + an["bias"][:, None, :]) * jnp.exp(an["logs"])[:, None, :]
+        y = jnp.einsum("kbd,ked->kbe", y, w)
+        z_a, x_b = y[..., :split], y[..., split:]
+        gx = z_a @ w_a + jnp.einsum("kbc,kcg->kbg", cond_t[frame], w_c) + layers[0]["b_ih"]
+        new_h, new_c = [], []
+        for layer, p in enumerate(layers):
+            if layer > 0:
+                gx = below @ p["w_ih"] + p["b_ih"]
+            hl, cl = recurrent._cell(cfg.network, p, gx, h[:, layer], c[:, layer])
+            new_h.append(hl)
+            new_c.append(cl)
+            below = hl
+        h_out = below @ out["w"] + out["b"][:, None, :]
+        z_b, ld3 = affine_normalise(x_b, h_out, cfg.scale_kind)
+        y = jnp.concatenate([z_a, z_b], axis=-1)
+        keep = valid[:, None, None, None]
+        h = jnp.where(keep, jnp.stack(new_h, axis=1), h)
+        c = jnp.where(keep, jnp.stack(new_c, axis=1), c)
+        ld = ld3 + (an_ld + lu_ld)[:, None]
+        return (y, h, c), (y[-1], ld)
+
+    if cfg.remat:
+        body = jax.checkpoint(body, policy=jax.checkpoint_policies.dots_saveable)
+    init = (jnp.zeros((k_steps, b, d), x.dtype), zeros, zeros)
+    _, (z_seq, ld_seq) = lax.scan(body, init, jnp.arange(t_len + k_steps - 1))
+    z = jnp.swapaxes(z_seq[k_steps - 1 :], 0, 1)  # frame t leaves the last step at iteration t + K - 1
+    idx = jnp.arange(t_len)[:, None] + steps[None, :]
+    log_det = jnp.sum(ld_seq[idx, steps[None, :]], axis=1)  # (T, B)
+    return z, jnp.swapaxes(log_det, 0, 1)
+
+
+def _normalise_window_sequential(cfg: MoGlowConfig, params, x: Array, cond: Array):
     """All frames of a window through the K steps (scan over steps; each recurrence scans over time)."""
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
 
@@ -331,22 +405,43 @@ def _check_control(cfg: MoGlowConfig, state: StreamState, control) -> Array:
     return control
 
 
-def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z) -> tuple[Array, StreamState]:
-    """One frame in the generative direction from a given latent ``z`` ``(batch, D)``."""
+def _cond_projection(cfg: MoGlowConfig, params, cond: Array) -> Array:
+    """``cond @ w_c + b_ih`` for every step: ``(K, batch, G*H)`` from one batched product."""
+    w0 = params["net"][0]["w_ih"]
+    return jnp.einsum("bc,kcg->kbg", cond, w0[:, cfg.split :]) + params["net"][0]["b_ih"][:, None, :]
+
+
+def inverse_linear_weights(cfg: MoGlowConfig, params) -> Array:
+    """``M_k`` with ``x = z @ M_k`` equal to step k's generative LU map ``W_k^{-1} z``: ``(K, D, D)``,
+    by the layer's own triangular solves applied to the identity. A rollout computes it once, not per frame."""
+    eye = jnp.eye(cfg.pose_dim, dtype=params["linear"]["lower"].dtype)
+    return jax.vmap(lambda p: LULinear(cfg.pose_dim).forward(p, eye)[0])(params["linear"])
+
+
+def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, inverse_weights=None) -> tuple[Array, StreamState]:
+    """One frame in the generative direction from a given latent ``z`` ``(batch, D)``.
+
+    ``inverse_weights``: :func:`inverse_linear_weights` precomputed by a rollout (else solved per call)."""
     control = _check_control(cfg, state, control)
     cond, controls = _frame_cond(cfg, state, control)
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
 
+    # The conditioning vector is the same for all K steps: project it for all of them in one product.
+    cond_proj = _cond_projection(cfg, params, cond)
+
     def body(z, xs):
-        p, h, c = xs
+        p, h, c, cp, w_inv = xs
         z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        top, (h, c) = recurrent.run_step(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond), (h, c))
+        gx = z_a @ p["net"][0]["w_ih"][: cfg.split] + cp
+        top, (h, c) = recurrent.run_step(cfg.network, p["net"], gx, (h, c))
         x_b, _ = affine_generate(z_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
-        x, _ = linear.forward(p["linear"], jnp.concatenate([z_a, x_b], axis=-1))
+        y = jnp.concatenate([z_a, x_b], axis=-1)
+        x = linear.forward(p["linear"], y)[0] if inverse_weights is None else y @ w_inv
         x, _ = actnorm.forward(p["actnorm"], x)
         return x, (h, c)
 
-    pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), (params, state.h, state.c), reverse=True)
+    w_inv = jnp.zeros((cfg.num_steps, 0)) if inverse_weights is None else inverse_weights
+    pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), (params, state.h, state.c, cond_proj, w_inv), reverse=True)
     return pose, _advance(cfg, state, h, c, pose, controls)
 
 
@@ -359,7 +454,7 @@ def _check_temperature(temperature) -> None:
         raise ValueError(f"MoGlow: temperature must be a finite number >= 0, got {temperature}")
 
 
-def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0) -> tuple[Array, StreamState]:
+def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0, inverse_weights=None) -> tuple[Array, StreamState]:
     """Streaming generation of one frame: ``control`` is ``c_{t+lambda}`` ``(batch, C)``.
 
     Draws ``z = temperature * N(0, I)`` from ``key`` (exactly 0 at temperature 0) and returns the
@@ -367,7 +462,7 @@ def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperatur
     """
     _check_temperature(temperature)
     eps = jax.random.normal(key, (state.poses.shape[0], cfg.pose_dim), state.poses.dtype)
-    return generate_from_latent(cfg, params, state, control, eps * temperature)
+    return generate_from_latent(cfg, params, state, control, eps * temperature, inverse_weights)
 
 
 def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control) -> tuple[Array, Array, StreamState]:
@@ -376,18 +471,20 @@ def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control) 
     cond, controls = _frame_cond(cfg, state, control)
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
 
+    cond_proj = _cond_projection(cfg, params, cond)
+
     def body(carry, xs):
         x, log_det = carry
-        p, h, c = xs
+        p, h, c, cp = xs
         x, ld1 = actnorm.inverse(p["actnorm"], x)
         x, ld2 = linear.inverse(p["linear"], x)
         z_a, x_b = x[:, : cfg.split], x[:, cfg.split :]
-        top, (h, c) = recurrent.run_step(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond), (h, c))
+        top, (h, c) = recurrent.run_step(cfg.network, p["net"], z_a @ p["net"][0]["w_ih"][: cfg.split] + cp, (h, c))
         z_b, ld3 = affine_normalise(x_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
         return (jnp.concatenate([z_a, z_b], axis=-1), log_det + ld1 + ld2 + ld3), (h, c)
 
     zero = jnp.zeros(pose.shape[:1], pose.dtype)
-    (z, log_det), (h, c) = lax.scan(body, (pose, zero), (params, state.h, state.c))
+    (z, log_det), (h, c) = lax.scan(body, (pose, zero), (params, state.h, state.c, cond_proj))
     return standard_normal_log_prob(z) + log_det, z, _advance(cfg, state, h, c, pose, controls)
 
 
@@ -415,10 +512,11 @@ def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_po
     """Decode given per-frame latents ``(batch, frames, D)`` autoregressively: ``(batch, frames, D)``."""
     latents = _float_array("latents", latents, f"(batch, frames, {cfg.pose_dim})")
     state, future = _rollout_inputs(cfg, controls, initial_poses, latents.shape[1], global_cond)
+    w_inv = inverse_linear_weights(cfg, params)
 
     def body(state, xs):
         control, z = xs
-        pose, state = generate_from_latent(cfg, params, state, control, z)
+        pose, state = generate_from_latent(cfg, params, state, control, z, w_inv)
         return state, pose
 
     _, poses = lax.scan(body, state, (future, jnp.swapaxes(latents, 0, 1)))
@@ -440,10 +538,11 @@ def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=
         raise ValueError(f"MoGlow: num_frames must be >= 1, got {num_frames}")
     state, future = _rollout_inputs(cfg, controls, initial_poses, num_frames, global_cond)
     keys = jax.random.split(key, num_frames)
+    w_inv = inverse_linear_weights(cfg, params)
 
     def body(state, xs):
         control, k = xs
-        pose, state = step(cfg, params, state, control, k, temperature)
+        pose, state = step(cfg, params, state, control, k, temperature, w_inv)
         return state, pose
 
     _, poses = lax.scan(body, state, (future, keys))

@@ -313,9 +313,16 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     status = "finished"
     t_last, n_last = time.time(), step
     last_loss = float("nan")
+    # The next batch is gathered on a worker thread while the current step runs, so data never stalls a step.
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1)
+    upcoming = pool.submit(sampler.batch, step)
     try:
         while step < cfg.steps:
-            state, loss, finite = step_fn(state, global_batch(sampler.batch(step)))
+            raw = upcoming.result()
+            upcoming = pool.submit(sampler.batch, step + 1)
+            state, loss, finite = step_fn(state, global_batch(raw))
             if not bool(finite):
                 status = "non-finite"
                 raise TrainingError(
@@ -347,6 +354,7 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
         if status in ("finished", "interrupted"):
             save(step)
     finally:
+        pool.shutdown(wait=False, cancel_futures=True)
         bar.close()
         if metrics:
             metrics.close()

@@ -1,0 +1,307 @@
+"""moglow-jax benchmark harness: training and sampling throughput, streaming latency, compile time, memory.
+
+    python benchmarks/run.py --preset small --what all --out benchmarks/results/small.json
+    python benchmarks/run.py --preset paper --what train --set hidden=128 --set num_steps=8 --batch 32 --frames 70
+    python benchmarks/run.py --preset small --what scaling --out benchmarks/results/scaling.json
+
+Every figure is measured after warm-up, with ``block_until_ready``; compile time (lower + compile) is
+reported separately. Each workload runs in a fresh subprocess so that its peak resident memory is its own.
+See benchmarks/README.md for what each figure means.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> dict:
+    import jax
+    import jaxlib
+
+    cpu = platform.processor()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()], "python": platform.python_version()}
+
+
+def timed(fn, *args, repeats: int):
+    import jax
+
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def summary(ts):
+    ts = sorted(ts)
+    q = lambda p: ts[min(len(ts) - 1, int(round(p * (len(ts) - 1))))]
+    return {"median_s": statistics.median(ts), "p25_s": q(0.25), "p75_s": q(0.75), "p99_s": q(0.99), "min_s": ts[0], "n": len(ts)}
+
+
+def matmul_gflops(n: int = 2048, repeats: int = 10) -> float:
+    """The machine's own float32 matrix-multiply rate, measured now."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    jax.block_until_ready(f(a))
+    return 2 * n**3 / statistics.median(timed(f, a, repeats=repeats)) / 1e9
+
+
+def flops_per_frame(cfg) -> float:
+    """Forward FLOPs of one frame through the K steps (multiply-adds x 2), from the shapes."""
+    g = {"lstm": 4, "gru": 3, "ff": 1}[cfg.network]
+    h, d = cfg.hidden, cfg.pose_dim
+    in_dim = cfg.split + cfg.cond_dim
+    if cfg.network == "ff":
+        net = in_dim * h + h * h
+    else:
+        net = in_dim * g * h + h * g * h + (cfg.num_layers - 1) * 2 * h * g * h
+    per_step = net + h * cfg.out_dim + d * d
+    return 2.0 * cfg.num_steps * per_step
+
+
+def model_cfg(preset: str, overrides: list[str]):
+    from moglow_jax.models import moglow
+
+    cfg = moglow.preset(preset)
+    for item in overrides:
+        k, v = item.split("=", 1)
+        cur = getattr(cfg, k)
+        cfg = replace(cfg, **{k: type(cur)(v) if not isinstance(cur, bool) else v.lower() == "true"})
+    return cfg
+
+
+def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from moglow_jax.models import moglow, registry
+    from moglow_jax.training.config import TrainConfig
+    from moglow_jax.training.optim import make_optimizer
+    from moglow_jax.training.trainer import make_train_step
+
+    n = frames + cfg.tau + cfg.lookahead
+    key = jax.random.PRNGKey(0)
+    poses = jax.random.normal(key, (batch, n, cfg.pose_dim))
+    controls = jax.random.normal(jax.random.PRNGKey(1), (batch, n, cfg.control_dim))
+    params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+    opt = make_optimizer(1e-3, 1000, 1e-4, 5.0, 100.0)
+    tc = TrainConfig(model_type="moglow", model=cfg)
+    state = {"params": params, "opt_state": opt.init(params), "step": jnp.zeros((), jnp.int32), "key": key}
+    step = jax.jit(make_train_step(tc, opt), donate_argnums=0)
+    b = {"poses": poses, "controls": controls}
+    t = time.perf_counter()
+    lowered = step.lower(state, b)
+    t_lower = time.perf_counter() - t
+    t = time.perf_counter()
+    compiled = lowered.compile()
+    t_compile = time.perf_counter() - t
+    state, loss, _ = compiled(state, b)  # warm-up
+    jax.block_until_ready(loss)
+    ts = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        state, loss, _ = compiled(state, b)
+        jax.block_until_ready(loss)
+        ts.append(time.perf_counter() - t)
+    s = summary(ts)
+    fpf = 3 * flops_per_frame(cfg)  # forward + backward ~ 3x forward
+    return {"batch": batch, "frames": frames, "lower_s": t_lower, "compile_s": t_compile, **s,
+            "frames_per_s": batch * frames / s["median_s"], "train_flops_per_frame": fpf,
+            "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
+
+
+def bench_sample(cfg, batch: int, frames: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from moglow_jax.models import moglow
+
+    key = jax.random.PRNGKey(0)
+    n = cfg.tau + frames + cfg.lookahead
+    poses = jax.random.normal(key, (batch, n, cfg.pose_dim))
+    controls = jax.random.normal(jax.random.PRNGKey(1), (batch, n, cfg.control_dim))
+    params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+    fn = jax.jit(lambda p, k, c, x0: moglow.sample(cfg, p, k, c, x0, 1.0, frames))
+    t = time.perf_counter()
+    compiled = fn.lower(params, key, controls, poses[:, : cfg.tau]).compile()
+    t_compile = time.perf_counter() - t
+    jax.block_until_ready(compiled(params, key, controls, poses[:, : cfg.tau]))
+    s = summary(timed(compiled, params, key, controls, poses[:, : cfg.tau], repeats=repeats))
+    fpf = flops_per_frame(cfg)
+    return {"batch": batch, "frames": frames, "compile_s": t_compile, **s, "frames_per_s": batch * frames / s["median_s"],
+            "ms_per_frame_step": 1000 * s["median_s"] / frames, "flops_per_frame": fpf,
+            "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
+
+
+def bench_stream(cfg, calls: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from moglow_jax.models import moglow
+
+    key = jax.random.PRNGKey(0)
+    n = cfg.tau + 2 + cfg.lookahead
+    poses = jax.random.normal(key, (1, n, cfg.pose_dim))
+    controls = jax.random.normal(jax.random.PRNGKey(1), (1, n, cfg.control_dim))
+    params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+    state = moglow.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead])
+    step = jax.jit(lambda p, s, c, k: moglow.step(cfg, p, s, c, k, 1.0), donate_argnums=1)
+    control = controls[:, -1]
+    keys = jax.random.split(key, calls + 5)
+    t = time.perf_counter()
+    compiled = step.lower(params, state, control, keys[0]).compile()
+    t_compile = time.perf_counter() - t
+    for i in range(5):
+        pose, state = compiled(params, state, control, keys[i])
+    jax.block_until_ready(pose)
+    ts = []
+    for i in range(calls):
+        t = time.perf_counter()
+        pose, state = compiled(params, state, control, keys[5 + i])
+        jax.block_until_ready(pose)
+        ts.append(time.perf_counter() - t)
+    s = summary(ts)
+    return {"compile_s": t_compile, **s, "median_ms": 1000 * s["median_s"], "p99_ms": 1000 * s["p99_s"]}
+
+
+def child(args) -> dict:
+    import jax
+
+    from moglow_jax.models import moglow
+
+    cfg = model_cfg(args.preset, args.set)
+    shapes = jax.eval_shape(lambda: moglow.init(cfg, jax.random.PRNGKey(0), jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.pose_dim)),
+                                                jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.control_dim))))
+    out = {"workload": args.what, "config": cfg.to_dict(), "parameters": moglow.count_parameters(shapes)}
+    if args.what == "train":
+        out["result"] = bench_train(cfg, args.batch, args.frames, args.repeats)
+    elif args.what == "sample":
+        out["result"] = bench_sample(cfg, args.batch, args.frames, args.repeats)
+    elif args.what == "stream":
+        out["result"] = bench_stream(cfg, args.calls)
+    elif args.what == "matmul":
+        out["result"] = {"gflops": matmul_gflops()}
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def run_child(preset, what, overrides, **kw) -> dict:
+    cmd = [sys.executable, __file__, "--child", "--preset", preset, "--what", what]
+    for o in overrides:
+        cmd += ["--set", o]
+    for k, v in kw.items():
+        cmd += [f"--{k}", str(v)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if res.returncode != 0:
+        raise RuntimeError(f"benchmark child failed: {' '.join(cmd)}\n{res.stderr[-3000:]}")
+    result = json.loads(res.stdout.strip().splitlines()[-1])
+    print(json.dumps({k: v for k, v in result.items() if k != "config"}), file=sys.stderr)
+    return result
+
+
+def scaling(preset, overrides, repeats) -> dict:
+    rows = {"window": [], "batch": [], "num_steps": []}
+    for frames in (35, 70, 140):
+        rows["window"].append(run_child(preset, "train", overrides, batch=32, frames=frames, repeats=repeats))
+    for batch in (16, 32, 100):
+        rows["batch"].append(run_child(preset, "train", overrides, batch=batch, frames=70, repeats=repeats))
+    for k in (4, 8, 16):
+        rows["num_steps"].append(run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, repeats=repeats))
+    return rows
+
+
+def plot_scaling(rows: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.3))
+    for ax, (key, label, xs) in zip(axes, [("window", "window (frames)", [35, 70, 140]), ("batch", "batch", [16, 32, 100]),
+                                            ("num_steps", "K (flow steps)", [4, 8, 16])]):
+        ax.plot(xs, [r["result"]["median_s"] for r in rows[key]], "o-")
+        ax.set_xlabel(label)
+        ax.set_ylabel("train step (s)")
+        ax.grid(alpha=0.3)
+    axes[3].plot([4, 8, 16], [r["result"]["compile_s"] + r["result"]["lower_s"] for r in rows["num_steps"]], "o-")
+    axes[3].set_xlabel("K (flow steps)")
+    axes[3].set_ylabel("trace + compile (s)")
+    axes[3].set_ylim(bottom=0)
+    axes[3].grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="small", help="tiny, small or paper (MoGlow presets)")
+    p.add_argument("--set", action="append", default=[], help="model override key=value (hidden=128, num_steps=8, ...)")
+    p.add_argument("--what", default="all", help="train, sample, stream, scaling or all")
+    p.add_argument("--out", default=None, help="JSON output file")
+    p.add_argument("--batch", type=int, default=32, help="training batch (train)")
+    p.add_argument("--frames", type=int, default=70, help="predicted frames per window (train) or sampled frames (sample)")
+    p.add_argument("--repeats", type=int, default=10, help="timed repetitions after warm-up")
+    p.add_argument("--calls", type=int, default=300, help="streaming calls timed")
+    p.add_argument("--sample-batches", default="1,100", help="batches for the sampling benchmark")
+    p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        print(json.dumps(child(args)))
+        return
+    from moglow_jax.models import moglow  # noqa: F401  (fail early on a bad install)
+
+    result = {"machine": machine(), "preset": args.preset, "overrides": args.set,
+              "command": " ".join([Path(sys.executable).name, *sys.argv]), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    result["matmul_f32_gflops"] = run_child(args.preset, "matmul", args.set)["result"]["gflops"]
+    whats = ["train", "sample", "stream"] if args.what == "all" else [args.what]
+    for what in whats:
+        if what == "train":
+            result["train"] = run_child(args.preset, "train", args.set, batch=args.batch, frames=args.frames, repeats=args.repeats)
+            r = result["train"]["result"]
+            r["utilisation_of_matmul_peak"] = r["achieved_gflops"] / result["matmul_f32_gflops"]
+        elif what == "sample":
+            frames = max(args.frames, 200)
+            result["sample"] = [run_child(args.preset, "sample", args.set, batch=int(b), frames=frames, repeats=max(2, args.repeats // 3))
+                                for b in args.sample_batches.split(",")]
+        elif what == "stream":
+            result["stream"] = run_child(args.preset, "stream", args.set, calls=args.calls)
+        elif what == "scaling":
+            result["scaling"] = scaling(args.preset, args.set, max(3, args.repeats // 2))
+            if args.out:
+                plot_scaling(result["scaling"], Path(args.out).with_suffix(".png"))
+    text = json.dumps(result, indent=2)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
