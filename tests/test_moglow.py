@@ -196,7 +196,7 @@ def test_bad_inputs_raise_clear_errors():
 @pytest.mark.parametrize("network", ["lstm", "gru"])
 def test_wavefront_schedule_equals_sequential(network):
     """The optimised training schedule computes exactly the sequential one (values and gradients)."""
-    cfg = replace(TINY, network=network, num_steps=4)
+    cfg = replace(TINY, network=network, num_steps=4, schedule="wavefront")
     params, poses, controls, _ = make(cfg, frames=14)
     seq = replace(cfg, schedule="sequential")
     f = lambda c: jax.jit(jax.value_and_grad(lambda p: mg.nll(c, p, poses, controls, dropout_key=jax.random.PRNGKey(1))))(params)

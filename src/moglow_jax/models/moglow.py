@@ -54,11 +54,12 @@ class MoGlowConfig:
     two_biases: bool = True
     scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
     global_dim: int = 0
-    #: How training evaluates a window: ``wavefront`` (default) runs one loop of ``T + K - 1`` iterations in
-    #: which every flow step advances one frame at once (step k on frame i - k), batching the K steps'
-    #: recurrent cells into one matrix product; ``sequential`` scans the steps and, inside each, the time.
-    #: Both compute the same function (a test pins it); the wavefront has ~K*layers times fewer loop iterations.
-    schedule: Literal["wavefront", "sequential"] = "wavefront"
+    #: How training evaluates a window: ``sequential`` (default) scans the K steps and, inside each, the
+    #: time; ``wavefront`` runs one loop of ``T + K - 1`` iterations in which every flow step advances one
+    #: frame at once (step k on frame i - k), batching the K steps' cells into batched matrix products.
+    #: Both compute the same function (a test pins it). On the 2-core CPU the wavefront measured slower
+    #: (benchmarks/README.md); it has K*layers times fewer loop iterations, which may pay on accelerators.
+    schedule: Literal["wavefront", "sequential"] = "sequential"
     #: Rematerialise the wavefront body in the backward pass, saving only matrix-product outputs
     #: (``jax.checkpoint`` with ``dots_saveable``): less memory for a little recomputed elementwise work.
     remat: bool = False
@@ -405,12 +406,6 @@ def _check_control(cfg: MoGlowConfig, state: StreamState, control) -> Array:
     return control
 
 
-def _cond_projection(cfg: MoGlowConfig, params, cond: Array) -> Array:
-    """``cond @ w_c + b_ih`` for every step: ``(K, batch, G*H)`` from one batched product."""
-    w0 = params["net"][0]["w_ih"]
-    return jnp.einsum("bc,kcg->kbg", cond, w0[:, cfg.split :]) + params["net"][0]["b_ih"][:, None, :]
-
-
 def inverse_linear_weights(cfg: MoGlowConfig, params) -> Array:
     """``M_k`` with ``x = z @ M_k`` equal to step k's generative LU map ``W_k^{-1} z``: ``(K, D, D)``,
     by the layer's own triangular solves applied to the identity. A rollout computes it once, not per frame."""
@@ -426,13 +421,10 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     cond, controls = _frame_cond(cfg, state, control)
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
 
-    # The conditioning vector is the same for all K steps: project it for all of them in one product.
-    cond_proj = _cond_projection(cfg, params, cond)
-
     def body(z, xs):
-        p, h, c, cp, w_inv = xs
+        p, h, c, w_inv = xs
         z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        gx = z_a @ p["net"][0]["w_ih"][: cfg.split] + cp
+        gx = _first_projection(cfg, p["net"], z_a, cond)
         top, (h, c) = recurrent.run_step(cfg.network, p["net"], gx, (h, c))
         x_b, _ = affine_generate(z_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
         y = jnp.concatenate([z_a, x_b], axis=-1)
@@ -441,7 +433,7 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
         return x, (h, c)
 
     w_inv = jnp.zeros((cfg.num_steps, 0)) if inverse_weights is None else inverse_weights
-    pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), (params, state.h, state.c, cond_proj, w_inv), reverse=True)
+    pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), (params, state.h, state.c, w_inv), reverse=True)
     return pose, _advance(cfg, state, h, c, pose, controls)
 
 
@@ -471,20 +463,18 @@ def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control) 
     cond, controls = _frame_cond(cfg, state, control)
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
 
-    cond_proj = _cond_projection(cfg, params, cond)
-
     def body(carry, xs):
         x, log_det = carry
-        p, h, c, cp = xs
+        p, h, c = xs
         x, ld1 = actnorm.inverse(p["actnorm"], x)
         x, ld2 = linear.inverse(p["linear"], x)
         z_a, x_b = x[:, : cfg.split], x[:, cfg.split :]
-        top, (h, c) = recurrent.run_step(cfg.network, p["net"], z_a @ p["net"][0]["w_ih"][: cfg.split] + cp, (h, c))
+        top, (h, c) = recurrent.run_step(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond), (h, c))
         z_b, ld3 = affine_normalise(x_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
         return (jnp.concatenate([z_a, z_b], axis=-1), log_det + ld1 + ld2 + ld3), (h, c)
 
     zero = jnp.zeros(pose.shape[:1], pose.dtype)
-    (z, log_det), (h, c) = lax.scan(body, (pose, zero), (params, state.h, state.c, cond_proj))
+    (z, log_det), (h, c) = lax.scan(body, (pose, zero), (params, state.h, state.c))
     return standard_normal_log_prob(z) + log_det, z, _advance(cfg, state, h, c, pose, controls)
 
 
