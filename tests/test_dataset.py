@@ -76,7 +76,12 @@ def test_featurised_splits_cache_and_windows(data_dir, tmp_path, monkeypatch):
     assert not np.array_equal(sampler.batch(6)["poses"], b1["poses"])
     # A window is a contiguous run of one clip's normalised frames.
     start = np.random.default_rng([3, 5]).integers(0, sampler.num_windows, 8)[0]
-    np.testing.assert_array_equal(b1["poses"][0], sampler.poses[sampler.starts[start] : sampler.starts[start] + 40])
+    real = sampler.poses[sampler.starts[start] : sampler.starts[start] + 40]
+    varying = ~norm.constant
+    np.testing.assert_array_equal(b1["poses"][0][:, varying], real[:, varying])
+    # The constant features (the hips' local x and z) carry unit jitter in normalised units, nothing else.
+    assert norm.constant.sum() == 2 and np.all(real[:, norm.constant] == 0)
+    assert 0.5 < np.std(b1["poses"][..., norm.constant]) < 1.5
     # Shards of a batch partition it.
     halves = [D.WindowSampler.from_clips(aug, norm, 40, 8, 3, shard=(i, 2)).batch(5)["poses"] for i in range(2)]
     np.testing.assert_array_equal(np.concatenate(halves), b1["poses"])

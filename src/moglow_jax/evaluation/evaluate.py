@@ -67,7 +67,7 @@ def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
     pairs = sum(s["contact_pairs"] for s in sk)
     return {
         "skate_fraction": float(sum(s["skate_fraction"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / max(pairs, 1)),
-        "contact_speed_ms": float(np.nanmean([s["contact_speed_ms"] for s in sk])),
+        "contact_speed_ms": float(sum(s["contact_speed_ms"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / pairs) if pairs else float("nan"),
         "jerk_ms3": float(np.mean([M.jerk(w, fps) for w in worlds])),
     }
 
