@@ -175,3 +175,27 @@ def test_train_step_compiles_once():
         assert bool(ok)
     assert step._cache_size() == 1
     assert int(state["step"]) == 3
+
+
+def test_sigint_checkpoints_and_stops_cleanly(data_dir, cache, tmp_path):
+    """An interrupted run saves its current step, exits cleanly, and resumes from there."""
+    import signal
+    import time
+
+    run = tmp_path / "sig"
+    overrides = [o for o in QUICK if not o.startswith(("steps=", "checkpoint_every="))] + ["steps=100000", "checkpoint_every=100000"]
+    cmd = [sys.executable, "-m", "moglow_jax.cli", "train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet"]
+    cmd += sum((["--set", o] for o in overrides), [])
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent / "src"))
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = run / "metrics.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and (not metrics.exists() or len(metrics.read_text().splitlines()) < 3):
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["status"] == "interrupted" and 3 <= result["step"] < 100000
+    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps[-1] == result["step"]
