@@ -97,9 +97,8 @@ def model_cfg(preset: str, overrides: list[str]):
 def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     import jax
     import jax.numpy as jnp
-    import optax
 
-    from moglow_jax.models import moglow, registry
+    from moglow_jax.models import moglow
     from moglow_jax.training.config import TrainConfig
     from moglow_jax.training.optim import make_optimizer
     from moglow_jax.training.trainer import make_train_step
@@ -137,7 +136,6 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
 
 def bench_sample(cfg, batch: int, frames: int, repeats: int) -> dict:
     import jax
-    import jax.numpy as jnp
 
     from moglow_jax.models import moglow
 
@@ -160,7 +158,6 @@ def bench_sample(cfg, batch: int, frames: int, repeats: int) -> dict:
 
 def bench_stream(cfg, calls: int) -> dict:
     import jax
-    import jax.numpy as jnp
 
     from moglow_jax.models import moglow
 

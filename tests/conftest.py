@@ -1,6 +1,5 @@
 """Shared test settings: a derandomised hypothesis profile for CI, an x64 fixture, data location."""
 
-import contextlib
 import os
 import warnings
 from pathlib import Path
@@ -53,7 +52,3 @@ def data_dir():
         pytest.skip(msg)
     return DATA_DIR
 
-
-@contextlib.contextmanager
-def no_op():
-    yield

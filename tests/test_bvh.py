@@ -27,7 +27,7 @@ def hierarchies(draw):
         joints.append(Joint(f"j{i}", parent, offset, channels))
     # End Sites on some leaves; joints must be listed depth-first as a file lists them.
     children = {i: [k for k, j in enumerate(joints) if j.parent == i] for i in range(n)}
-    order, ends = [], []
+    order = []
 
     def visit(i, new_parent):
         idx = len(order)

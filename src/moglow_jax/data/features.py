@@ -174,8 +174,7 @@ def reconstruct(features: Features, start=None) -> np.ndarray:
     """World joint positions ``(F, J, 3)`` by integrating the controls from ``start`` (default ``root[0]``)
     and placing the local poses: the inverse of :func:`featurise`."""
     root = integrate_controls(features.controls, features.root[0] if start is None else np.asarray(start))
-    world = np.einsum("fab,fjb->fja", rot_y(root[:, 2]), features.poses)
-    return world + np.stack([root[:, 0], np.zeros(len(root)), root[:, 1]], axis=-1)[:, None, :]
+    return place_poses(features.poses, root)
 
 
 def place_poses(poses: np.ndarray, root: np.ndarray) -> np.ndarray:

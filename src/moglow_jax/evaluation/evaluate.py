@@ -97,7 +97,6 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
             if cfg.model_type == "fixed":
                 windows = {k: (v[:, tau:] if k in ("poses", "controls") else v) for k, v in windows.items()}
             else:
-                ctx = cfg.model.tau + cfg.model.lookahead
                 windows = {k: (v[:, tau - cfg.model.tau :] if k in ("poses", "controls") else v) for k, v in windows.items()}
             nll = evaluate_windows(cfg, params, windows)
             row["nll_nats_per_dim"] = nll

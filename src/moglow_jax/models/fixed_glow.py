@@ -268,9 +268,8 @@ def latent_shapes(cfg: FixedGlowConfig, batch: int, frames: int) -> list[tuple[i
 def sample(cfg: FixedGlowConfig, params, key, controls, temperature: float = 1.0) -> Array:
     """A whole window ``(batch, T, D)`` given its controls ``(batch, T, C)``; temperature scales every prior's
     standard deviation (0 gives each prior's mean exactly)."""
-    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature >= 0):
-        if isinstance(temperature, (int, float)):
-            raise ValueError(f"FixedGlow: temperature must be a finite number >= 0, got {temperature}")
+    if isinstance(temperature, (int, float)) and not (math.isfinite(temperature) and temperature >= 0):
+        raise ValueError(f"FixedGlow: temperature must be a finite number >= 0, got {temperature}")
     controls = jnp.asarray(controls)
     b, t = controls.shape[:2]
     check_window(cfg, jnp.zeros((b, t, cfg.pose_dim), controls.dtype), controls)

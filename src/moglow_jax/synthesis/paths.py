@@ -11,7 +11,6 @@ of that root trajectory, so a path reproduces exactly under integration.
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import numpy as np
 

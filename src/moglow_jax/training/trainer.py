@@ -20,7 +20,6 @@ import os
 import signal
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import jax
@@ -289,12 +288,11 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     def on_signal(signum, frame):
         stop["signal"] = signum
 
-    if primary or True:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                previous[s] = signal.signal(s, on_signal)
-            except ValueError:  # not the main thread
-                pass
+    for s in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[s] = signal.signal(s, on_signal)
+        except ValueError:  # not the main thread
+            pass
 
     def save(step_value: int):
         if mngr.latest_step() == step_value:
