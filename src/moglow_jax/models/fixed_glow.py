@@ -278,6 +278,10 @@ def sample(cfg: FixedGlowConfig, params, key, controls, temperature: float = 1.0
     return decode(cfg, params, eps, controls)
 
 
+# One compiled sampler per configuration and shape (a fresh jit per call would retrace and recompile every call).
+_sample_compiled = jax.jit(sample, static_argnums=0)
+
+
 def sample_long(cfg: FixedGlowConfig, params, key, controls, temperature: float = 1.0, overlap: int = 8) -> Array:
     """Motion of any length from consecutive windows ``(batch, F, D)``.
 
@@ -296,7 +300,9 @@ def sample_long(cfg: FixedGlowConfig, params, key, controls, temperature: float 
     padded = jnp.concatenate([controls, jnp.repeat(controls[:, -1:], n * hop + overlap - f, axis=1)], axis=1)
     starts = [i * hop for i in range(n)]
     windows = jnp.stack([padded[:, s : s + w] for s in starts], axis=1).reshape(b * n, w, -1)
-    poses = jax.jit(lambda p, k, c: sample(cfg, p, k, c, temperature))(params, key, windows).reshape(b, n, w, -1)
+    if not (math.isfinite(temperature) and temperature >= 0):
+        raise ValueError(f"FixedGlow: temperature must be a finite number >= 0, got {temperature}")
+    poses = _sample_compiled(cfg, params, key, windows, jnp.asarray(temperature, windows.dtype)).reshape(b, n, w, -1)
     out = jnp.zeros((b, n * hop + overlap, cfg.pose_dim), poses.dtype)
     weight = jnp.zeros((n * hop + overlap,), poses.dtype)
     ramp = jnp.ones(w, poses.dtype)
