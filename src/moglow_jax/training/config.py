@@ -59,8 +59,8 @@ TRAIN_PRESETS = {
     # The paper's recipe (for a GPU): batch 100, 80k steps, Noam peak 1e-3 after 1000 warm-up steps.
     "paper": dict(steps=80_000, batch_size=100, window_frames=70, peak_lr=1e-3, warmup=1000, floor_lr=1e-4,
                   checkpoint_every=2000, val_every=2000),
-    # About an hour on a 2-core CPU.
-    "small": dict(steps=6000, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
+    # About an hour for MoGlow on a 2-core CPU (~1.3 steps/s); the baselines are 3-4x faster.
+    "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # A few minutes: the demo and the tests.
     "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
                  checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
