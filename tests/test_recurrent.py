@@ -1,0 +1,77 @@
+"""The recurrent conditioner: the fast LSTM cell and the hand-written LSTM backward pass against references."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moglow_jax.models import moglow as mg
+from moglow_jax.models import recurrent
+
+from .conftest import x64_context
+from .helpers import perturb
+
+
+def textbook_lstm_cell(p, gx, h, c):
+    """PyTorch's LSTM cell written with logistic sigmoids, as the reference for the tanh-only form."""
+    gates = gx + h @ p["w_hh"] + p.get("b_hh", 0.0)
+    i, f, g, o = jnp.split(gates, 4, axis=-1)
+    c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+    return jax.nn.sigmoid(o) * jnp.tanh(c), c
+
+
+def tree_max_abs_diff(a, b) -> float:
+    return max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+def test_lstm_cell_equals_textbook_cell():
+    with x64_context():
+        k = jax.random.split(jax.random.PRNGKey(0), 4)
+        (p,) = recurrent.init_network(k[0], "lstm", 5, 6, 1, True, jnp.float64)
+        gx = 3.0 * jax.random.normal(k[1], (4, 24), jnp.float64)  # large pre-activations: saturated gates too
+        h, c = (jax.random.normal(kk, (4, 6), jnp.float64) for kk in k[2:])
+        for got, want in zip(recurrent._cell("lstm", p, gx, h, c), textbook_lstm_cell(p, gx, h, c)):
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
+
+
+@pytest.mark.parametrize("layers,two_biases", [(1, True), (2, True), (2, False)])
+def test_fused_lstm_backward_equals_autodiff(layers, two_biases):
+    """Loss and every gradient (weights, biases, the input projection) of the hand-written backward pass
+    equal plain autodiff through the scanned cells, in float64 (1e-12 relative)."""
+    with x64_context():
+        k = jax.random.split(jax.random.PRNGKey(1), 3)
+        net = recurrent.init_network(k[0], "lstm", 9, 8, layers, two_biases, jnp.float64)
+        gx = 2.0 * jax.random.normal(k[1], (3, 11, 32), jnp.float64)
+        target = jax.random.normal(k[2], (3, 11, 8), jnp.float64)
+
+        @functools.partial(jax.jit, static_argnums=2)
+        def loss_and_grads(net, gx, fused):
+            f = lambda n, g: jnp.sum(jnp.sin(3.0 * recurrent.run_sequence("lstm", n, g, fused)) * target)
+            return jax.value_and_grad(f, argnums=(0, 1))(net, gx)
+
+        (l_fused, g_fused), (l_auto, g_auto) = loss_and_grads(net, gx, True), loss_and_grads(net, gx, False)
+        np.testing.assert_allclose(l_fused, l_auto, rtol=1e-12)
+        for a, b in zip(jax.tree_util.tree_leaves(g_fused), jax.tree_util.tree_leaves(g_auto)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
+
+
+def test_moglow_training_gradients_equal_autodiff(monkeypatch):
+    """End to end: the MoGlow loss and its gradients with the fused LSTM backward equal plain autodiff."""
+    with x64_context():
+        cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, num_steps=3, hidden=8, dropout=0.5)
+        k = jax.random.split(jax.random.PRNGKey(2), 4)
+        poses = jax.random.normal(k[0], (2, 12, 7), jnp.float64)
+        controls = jax.random.normal(k[1], (2, 12, 3), jnp.float64)
+        params = perturb(mg.init(cfg, k[2], poses, controls, dtype=jnp.float64), k[3], 0.3)
+        loss = lambda p: mg.nll(cfg, p, poses, controls, dropout_key=jax.random.PRNGKey(3))
+        fused = jax.jit(jax.value_and_grad(loss))(params)
+        monkeypatch.setattr(recurrent, "run_sequence", functools.partial(recurrent.run_sequence, fused_backward=False))
+        auto = jax.jit(jax.value_and_grad(loss))(params)
+        np.testing.assert_allclose(fused[0], auto[0], rtol=1e-12)
+        assert tree_max_abs_diff(fused[1], auto[1]) < 1e-11
+        # The pinned difference is not vacuous: the gradients are far from zero.
+        assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree_util.tree_leaves(fused[1])) > 1e-3
