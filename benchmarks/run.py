@@ -83,6 +83,15 @@ def flops_per_frame(cfg) -> float:
     return 2.0 * cfg.num_steps * per_step
 
 
+def train_flops_per_frame(cfg) -> float:
+    """Forward + backward FLOPs of one training frame: every product is done three times (forward, weight
+    gradient, input gradient) except the conditioning part of the first layer, whose input (controls and
+    past poses) needs no gradient: 3 x forward - 2 x that product."""
+    g = {"lstm": 4, "gru": 3, "ff": 1}[cfg.network]
+    cond_product = 2.0 * cfg.num_steps * cfg.cond_dim * g * cfg.hidden
+    return 3 * flops_per_frame(cfg) - cond_product
+
+
 def model_cfg(preset: str, overrides: list[str]):
     from moglow_jax.models import moglow
 
@@ -128,7 +137,7 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
         jax.block_until_ready(loss)
         ts.append(time.perf_counter() - t)
     s = summary(ts)
-    fpf = 3 * flops_per_frame(cfg)  # forward + backward ~ 3x forward
+    fpf = train_flops_per_frame(cfg)
     return {"batch": batch, "frames": frames, "lower_s": t_lower, "compile_s": t_compile, **s,
             "frames_per_s": batch * frames / s["median_s"], "train_flops_per_frame": fpf,
             "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
@@ -167,19 +176,21 @@ def bench_stream(cfg, calls: int) -> dict:
     controls = jax.random.normal(jax.random.PRNGKey(1), (1, n, cfg.control_dim))
     params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
     state = moglow.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead])
-    step = jax.jit(lambda p, s, c, k: moglow.step(cfg, p, s, c, k, 1.0), donate_argnums=1)
+    # The documented streaming loop: the generation plan is computed once, then passed to every step.
+    plan = jax.block_until_ready(jax.jit(lambda p: moglow.generation_plan(cfg, p))(params))
+    step = jax.jit(lambda p, s, c, k, plan: moglow.step(cfg, p, s, c, k, 1.0, plan), donate_argnums=1)
     control = controls[:, -1]
     keys = jax.random.split(key, calls + 5)
     t = time.perf_counter()
-    compiled = step.lower(params, state, control, keys[0]).compile()
+    compiled = step.lower(params, state, control, keys[0], plan).compile()
     t_compile = time.perf_counter() - t
     for i in range(5):
-        pose, state = compiled(params, state, control, keys[i])
+        pose, state = compiled(params, state, control, keys[i], plan)
     jax.block_until_ready(pose)
     ts = []
     for i in range(calls):
         t = time.perf_counter()
-        pose, state = compiled(params, state, control, keys[5 + i])
+        pose, state = compiled(params, state, control, keys[5 + i], plan)
         jax.block_until_ready(pose)
         ts.append(time.perf_counter() - t)
     s = summary(ts)

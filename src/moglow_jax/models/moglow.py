@@ -413,27 +413,81 @@ def inverse_linear_weights(cfg: MoGlowConfig, params) -> Array:
     return jax.vmap(lambda p: LULinear(cfg.pose_dim).forward(p, eye)[0])(params["linear"])
 
 
-def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, inverse_weights=None) -> tuple[Array, StreamState]:
+class GenerationPlan(NamedTuple):
+    """Constants of the generative direction, laid out once per set of parameters (:func:`generation_plan`).
+
+    ``inverse_weights``: ``(K, D, D)``, :func:`inverse_linear_weights`. ``cond_weights``: ``(cond_dim, K*G*H)``,
+    the conditioning rows of every step's first-layer input weights side by side, so one product per frame
+    projects ``cond_t`` for all K steps. ``pass_weights``: ``(K, D//2, G*H)``, the pass-through rows.
+    """
+
+    inverse_weights: Array
+    cond_weights: Array
+    pass_weights: Array
+
+
+def generation_plan(cfg: MoGlowConfig, params) -> GenerationPlan:
+    """Per-parameter constants for :func:`step` and :func:`generate_from_latent`; a rollout or a streaming
+    loop computes it once (a few matrix copies, the size of the first layers' weights) and reuses it."""
+    w = params["net"][0]["w_ih"]  # (K, split + cond_dim, G*H)
+    k, _, gh = w.shape
+    cond_w = jnp.moveaxis(w[:, cfg.split :], 0, 1).reshape(cfg.cond_dim, k * gh)
+    return GenerationPlan(inverse_linear_weights(cfg, params), cond_w, w[:, : cfg.split])
+
+
+def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, plan: GenerationPlan | None = None) -> tuple[Array, StreamState]:
     """One frame in the generative direction from a given latent ``z`` ``(batch, D)``.
 
-    ``inverse_weights``: :func:`inverse_linear_weights` precomputed by a rollout (else solved per call)."""
+    ``plan``: :func:`generation_plan`, precomputed by a rollout (else built in this call).
+
+    The flow steps run from K-1 down to 0 and each needs the previous one's output, but a frame's
+    conditioning projection and every recurrent layer's ``h_{t-1} @ w_hh`` do not: they are computed for
+    all K steps before the loop (one product with the whole weight stacks, which keeps the batch-1 case
+    near the bound of reading the weights once), leaving only the pass-through and inter-layer products
+    inside it.
+    """
     control = _check_control(cfg, state, control)
     cond, controls = _frame_cond(cfg, state, control)
-    actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
+    if plan is None:
+        plan = generation_plan(cfg, params)
+    actnorm = ActNorm(cfg.pose_dim)
+    net = params["net"]
+    b, k_steps = cond.shape[0], cfg.num_steps
+    gh = net[0]["b_ih"].shape[-1]
+    cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
+    recurrent_kind = cfg.network != "ff"
+    if recurrent_kind:  # (K, layers, batch, G*H): h_{t-1} @ w_hh + b_hh of every layer of every step
+        rec_proj = jnp.stack(
+            [jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))[:, None, :]
+             for l, layer in enumerate(net)],
+            axis=1,
+        )
+    else:
+        rec_proj = jnp.zeros((k_steps, 0), cond.dtype)
+    upper = [{"w_ih": layer["w_ih"], "b_ih": layer["b_ih"]} for layer in net[1:]]
 
     def body(z, xs):
-        p, h, c, w_inv = xs
+        an, w_inv, w_pass, c_proj, r_proj, h, c, upper_k, out = xs
         z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        gx = _first_projection(cfg, p["net"], z_a, cond)
-        top, (h, c) = recurrent.run_step(cfg.network, p["net"], gx, (h, c))
-        x_b, _ = affine_generate(z_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
-        y = jnp.concatenate([z_a, x_b], axis=-1)
-        x = linear.forward(p["linear"], y)[0] if inverse_weights is None else y @ w_inv
-        x, _ = actnorm.forward(p["actnorm"], x)
+        gx = z_a @ w_pass + c_proj
+        if recurrent_kind:
+            new_h, new_c = [], []
+            for layer in range(cfg.num_layers):
+                if layer > 0:
+                    gx = below @ upper_k[layer - 1]["w_ih"] + upper_k[layer - 1]["b_ih"]
+                below, cl = recurrent.cell_from_gates(cfg.network, gx, r_proj[layer], h[layer], c[layer])
+                new_h.append(below)
+                new_c.append(cl)
+            h, c = jnp.stack(new_h), jnp.stack(new_c)
+        else:
+            below = jax.nn.relu(jax.nn.relu(gx) @ upper_k[0]["w_ih"] + upper_k[0]["b_ih"])
+        x_b, _ = affine_generate(z_b, below @ out["w"] + out["b"], cfg.scale_kind)
+        x = jnp.concatenate([z_a, x_b], axis=-1) @ w_inv
+        x, _ = actnorm.forward(an, x)
         return x, (h, c)
 
-    w_inv = jnp.zeros((cfg.num_steps, 0)) if inverse_weights is None else inverse_weights
-    pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), (params, state.h, state.c, w_inv), reverse=True)
+    xs = (params["actnorm"], plan.inverse_weights, plan.pass_weights, cond_proj, rec_proj, state.h, state.c, upper, params["out"])
+    pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), xs, reverse=True)
     return pose, _advance(cfg, state, h, c, pose, controls)
 
 
@@ -446,15 +500,16 @@ def _check_temperature(temperature) -> None:
         raise ValueError(f"MoGlow: temperature must be a finite number >= 0, got {temperature}")
 
 
-def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0, inverse_weights=None) -> tuple[Array, StreamState]:
+def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0, plan: GenerationPlan | None = None) -> tuple[Array, StreamState]:
     """Streaming generation of one frame: ``control`` is ``c_{t+lambda}`` ``(batch, C)``.
 
     Draws ``z = temperature * N(0, I)`` from ``key`` (exactly 0 at temperature 0) and returns the
     pose ``(batch, D)`` and the next state. The same keys give the same poses as :func:`sample`.
+    A streaming loop passes ``plan = generation_plan(cfg, params)``, computed once, to every call.
     """
     _check_temperature(temperature)
     eps = jax.random.normal(key, (state.poses.shape[0], cfg.pose_dim), state.poses.dtype)
-    return generate_from_latent(cfg, params, state, control, eps * temperature, inverse_weights)
+    return generate_from_latent(cfg, params, state, control, eps * temperature, plan)
 
 
 def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control) -> tuple[Array, Array, StreamState]:
@@ -502,11 +557,11 @@ def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_po
     """Decode given per-frame latents ``(batch, frames, D)`` autoregressively: ``(batch, frames, D)``."""
     latents = _float_array("latents", latents, f"(batch, frames, {cfg.pose_dim})")
     state, future = _rollout_inputs(cfg, controls, initial_poses, latents.shape[1], global_cond)
-    w_inv = inverse_linear_weights(cfg, params)
+    plan = generation_plan(cfg, params)
 
     def body(state, xs):
         control, z = xs
-        pose, state = generate_from_latent(cfg, params, state, control, z, w_inv)
+        pose, state = generate_from_latent(cfg, params, state, control, z, plan)
         return state, pose
 
     _, poses = lax.scan(body, state, (future, jnp.swapaxes(latents, 0, 1)))
@@ -528,11 +583,11 @@ def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=
         raise ValueError(f"MoGlow: num_frames must be >= 1, got {num_frames}")
     state, future = _rollout_inputs(cfg, controls, initial_poses, num_frames, global_cond)
     keys = jax.random.split(key, num_frames)
-    w_inv = inverse_linear_weights(cfg, params)
+    plan = generation_plan(cfg, params)
 
     def body(state, xs):
         control, k = xs
-        pose, state = step(cfg, params, state, control, k, temperature, w_inv)
+        pose, state = step(cfg, params, state, control, k, temperature, plan)
         return state, pose
 
     _, poses = lax.scan(body, state, (future, keys))

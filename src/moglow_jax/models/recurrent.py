@@ -59,8 +59,15 @@ def _gate_scale(hidden: int, per_gate, dtype):
 
 def _cell(kind: Kind, p, gx, h, c):
     """One time step given the precomputed input projection ``gx`` (bias ``b_ih`` included)."""
+    if kind not in ("lstm", "gru"):
+        raise ValueError(kind)
+    return cell_from_gates(kind, gx, h @ p["w_hh"] + p.get("b_hh", 0.0), h, c)
+
+
+def cell_from_gates(kind: Kind, gx, gh, h, c):
+    """One time step from both projections: ``gx = x @ w_ih + b_ih`` and ``gh = h @ w_hh + b_hh``."""
     if kind == "lstm":
-        gates = gx + h @ p["w_hh"] + p.get("b_hh", 0.0)
+        gates = gx + gh
         # sigmoid(v) = (1 + tanh(v / 2)) / 2: one tanh over all four gates is about 5x cheaper on the CPU
         # than three logistic calls and a tanh (XLA's logistic is slow there), and the same function.
         hidden = gates.shape[-1] // 4
@@ -69,7 +76,6 @@ def _cell(kind: Kind, p, gx, h, c):
         c = 0.5 * (1.0 + f) * c + 0.5 * (1.0 + i) * g
         return 0.5 * (1.0 + o) * jnp.tanh(c), c
     if kind == "gru":
-        gh = h @ p["w_hh"] + p["b_hh"]
         xr, xz, xn = jnp.split(gx, 3, axis=-1)
         hr, hz, hn = jnp.split(gh, 3, axis=-1)
         rz = 0.5 * (1.0 + jnp.tanh(0.5 * (jnp.concatenate([xr, xz], -1) + jnp.concatenate([hr, hz], -1))))
