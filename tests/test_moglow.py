@@ -72,6 +72,27 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("name", ["lstm", "gru", "ff"])
+def test_generation_layouts_agree(name, monkeypatch):
+    """Small batches project h_{t-1} @ w_hh for all K steps before the flow-step loop, large ones inside it:
+    both decode the same latents to the same motion (float64, 1e-10)."""
+    from .conftest import x64_context
+
+    with x64_context():
+        cfg = VARIANTS[name]
+        params, poses, controls, g = make(cfg, frames=15)
+        params = jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, params)
+        poses, controls = poses.astype(jnp.float64), controls.astype(jnp.float64)
+        latents = jax.random.normal(jax.random.PRNGKey(8), (2, 15 - cfg.tau, cfg.pose_dim), jnp.float64)
+        decode = lambda: mg.sample_from_latents(cfg, params, latents, controls, poses[:, : cfg.tau], g)
+        hoisted = decode()
+        monkeypatch.setattr(mg, "_HOIST_RECURRENT_MAX_BATCH", 0)
+        in_loop = decode()
+        np.testing.assert_allclose(hoisted, in_loop, rtol=1e-10, atol=1e-10)
+        full = jnp.concatenate([poses[:, : cfg.tau], in_loop], axis=1)
+        np.testing.assert_allclose(mg.encode(cfg, params, full, controls, g), latents, rtol=1e-8, atol=1e-8)
+
+
 def test_sampling_keys_and_temperature():
     cfg = TINY
     params, poses, controls, _ = make(cfg, frames=20)

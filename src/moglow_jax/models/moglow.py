@@ -413,6 +413,10 @@ def inverse_linear_weights(cfg: MoGlowConfig, params) -> Array:
     return jax.vmap(lambda p: LULinear(cfg.pose_dim).forward(p, eye)[0])(params["linear"])
 
 
+#: Largest batch whose generation step computes the recurrent products of all K steps before the flow-step loop.
+_HOIST_RECURRENT_MAX_BATCH = 8
+
+
 class GenerationPlan(NamedTuple):
     """Constants of the generative direction, laid out once per set of parameters (:func:`generation_plan`).
 
@@ -456,18 +460,24 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     gh = net[0]["b_ih"].shape[-1]
     cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
     recurrent_kind = cfg.network != "ff"
-    if recurrent_kind:  # (K, layers, batch, G*H): h_{t-1} @ w_hh + b_hh of every layer of every step
+    rec_bias = [layer.get("b_hh", jnp.zeros_like(layer["b_ih"])) for layer in net] if recurrent_kind else []
+    # Small batches are bound by reading the weights, so the recurrent products h_{t-1} @ w_hh of all K steps
+    # are one batched product over the whole stacks (no per-step copy of a weight slice). Large batches are
+    # bound by arithmetic, where per-step products inside the loop run faster on the CPU than the batched one.
+    hoist = recurrent_kind and b <= _HOIST_RECURRENT_MAX_BATCH
+    if hoist:  # (K, layers, batch, G*H)
         rec_proj = jnp.stack(
-            [jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))[:, None, :]
-             for l, layer in enumerate(net)],
+            [jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + rec_bias[l][:, None, :] for l, layer in enumerate(net)],
             axis=1,
         )
+        rec_weights = jnp.zeros((k_steps, 0), cond.dtype)
     else:
         rec_proj = jnp.zeros((k_steps, 0), cond.dtype)
+        rec_weights = [{"w_hh": layer["w_hh"], "b_hh": bias} for layer, bias in zip(net, rec_bias)] if recurrent_kind else rec_proj
     upper = [{"w_ih": layer["w_ih"], "b_ih": layer["b_ih"]} for layer in net[1:]]
 
     def body(z, xs):
-        an, w_inv, w_pass, c_proj, r_proj, h, c, upper_k, out = xs
+        an, w_inv, w_pass, c_proj, r_proj, r_weights, h, c, upper_k, out = xs
         z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
         gx = z_a @ w_pass + c_proj
         if recurrent_kind:
@@ -475,7 +485,8 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
             for layer in range(cfg.num_layers):
                 if layer > 0:
                     gx = below @ upper_k[layer - 1]["w_ih"] + upper_k[layer - 1]["b_ih"]
-                below, cl = recurrent.cell_from_gates(cfg.network, gx, r_proj[layer], h[layer], c[layer])
+                gh = r_proj[layer] if hoist else h[layer] @ r_weights[layer]["w_hh"] + r_weights[layer]["b_hh"]
+                below, cl = recurrent.cell_from_gates(cfg.network, gx, gh, h[layer], c[layer])
                 new_h.append(below)
                 new_c.append(cl)
             h, c = jnp.stack(new_h), jnp.stack(new_c)
@@ -486,7 +497,7 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
         x, _ = actnorm.forward(an, x)
         return x, (h, c)
 
-    xs = (params["actnorm"], plan.inverse_weights, plan.pass_weights, cond_proj, rec_proj, state.h, state.c, upper, params["out"])
+    xs = (params["actnorm"], plan.inverse_weights, plan.pass_weights, cond_proj, rec_proj, rec_weights, state.h, state.c, upper, params["out"])
     pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), xs, reverse=True)
     return pose, _advance(cfg, state, h, c, pose, controls)
 
