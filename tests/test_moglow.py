@@ -74,7 +74,8 @@ def test_sample_from_latents_then_encode_returns_latents(name):
 
 @pytest.mark.parametrize("name", ["lstm", "gru", "ff"])
 def test_generation_layouts_agree(name, monkeypatch):
-    """Small batches project h_{t-1} @ w_hh for all K steps before the flow-step loop, large ones inside it:
+    """Small batches project cond_t and h_{t-1} @ w_hh for all K steps before the flow-step loop, large ones
+    inside it:
     both decode the same latents to the same motion (float64, 1e-10)."""
     from .conftest import x64_context
 
@@ -86,7 +87,7 @@ def test_generation_layouts_agree(name, monkeypatch):
         latents = jax.random.normal(jax.random.PRNGKey(8), (2, 15 - cfg.tau, cfg.pose_dim), jnp.float64)
         decode = lambda: mg.sample_from_latents(cfg, params, latents, controls, poses[:, : cfg.tau], g)
         hoisted = decode()
-        monkeypatch.setattr(mg, "_HOIST_RECURRENT_MAX_BATCH", 0)
+        monkeypatch.setattr(mg, "_HOIST_MAX_BATCH", 0)
         in_loop = decode()
         np.testing.assert_allclose(hoisted, in_loop, rtol=1e-10, atol=1e-10)
         full = jnp.concatenate([poses[:, : cfg.tau], in_loop], axis=1)

@@ -413,8 +413,9 @@ def inverse_linear_weights(cfg: MoGlowConfig, params) -> Array:
     return jax.vmap(lambda p: LULinear(cfg.pose_dim).forward(p, eye)[0])(params["linear"])
 
 
-#: Largest batch whose generation step computes the recurrent products of all K steps before the flow-step loop.
-_HOIST_RECURRENT_MAX_BATCH = 8
+#: Largest batch whose generation step computes the conditioning and recurrent products of all K steps before
+#: the flow-step loop.
+_HOIST_MAX_BATCH = 8
 
 
 class GenerationPlan(NamedTuple):
@@ -458,13 +459,17 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     net = params["net"]
     b, k_steps = cond.shape[0], cfg.num_steps
     gh = net[0]["b_ih"].shape[-1]
-    cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
     recurrent_kind = cfg.network != "ff"
     rec_bias = [layer.get("b_hh", jnp.zeros_like(layer["b_ih"])) for layer in net] if recurrent_kind else []
-    # Small batches are bound by reading the weights, so the recurrent products h_{t-1} @ w_hh of all K steps
-    # are one batched product over the whole stacks (no per-step copy of a weight slice). Large batches are
-    # bound by arithmetic, where per-step products inside the loop run faster on the CPU than the batched one.
-    hoist = recurrent_kind and b <= _HOIST_RECURRENT_MAX_BATCH
+    # Small batches are bound by reading the weights, so the conditioning products and the recurrent products
+    # h_{t-1} @ w_hh of all K steps are each one product over the whole stacks (no per-step copy of a weight
+    # slice). Large batches are bound by arithmetic, where per-step products inside the loop measured faster.
+    small = b <= _HOIST_MAX_BATCH
+    hoist = recurrent_kind and small
+    if small:
+        cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
+    else:
+        cond_proj = {"w_ih": net[0]["w_ih"], "b_ih": net[0]["b_ih"]}
     if hoist:  # (K, layers, batch, G*H)
         rec_proj = jnp.stack(
             [jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + rec_bias[l][:, None, :] for l, layer in enumerate(net)],
@@ -479,7 +484,10 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     def body(z, xs):
         an, w_inv, w_pass, c_proj, r_proj, r_weights, h, c, upper_k, out = xs
         z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        gx = z_a @ w_pass + c_proj
+        if small:
+            gx = z_a @ w_pass + c_proj
+        else:
+            gx = z_a @ w_pass + cond @ c_proj["w_ih"][cfg.split :] + c_proj["b_ih"]
         if recurrent_kind:
             new_h, new_c = [], []
             for layer in range(cfg.num_layers):
