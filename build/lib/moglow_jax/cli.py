@@ -1,0 +1,114 @@
+"""``moglow-jax``: train, sample, evaluate and download from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _add_config_args(p):
+    p.add_argument("--preset", default="small", help="model and training preset: tiny, small or paper (default small)")
+    p.add_argument("--model-type", default="moglow", help="moglow (default), fixed (fixed-length Glow), lstm_mse or lstm_gauss (baselines)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a training setting (steps=1000) or a model setting (hidden=64, model.num_steps=4); repeatable")
+    p.add_argument("--data", default=None, help="dataset folder (default $MOGLOW_DATA, else ../shared/data/bandai-locomotion)")
+
+
+def cmd_train(args) -> int:
+    from .training import trainer
+    from .training.config import TrainConfig, build_config
+
+    trainer.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    run = Path(args.run)
+    if args.resume:
+        cfg = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+    else:
+        cfg = build_config(args.preset, args.overrides, args.model_type)
+    print(f"training {cfg.model_type} ({cfg.preset}) for {cfg.steps} steps into {run}", file=sys.stderr)
+    out = trainer.train(cfg, run, args.data, resume=args.resume, progress=not args.quiet)
+    print(json.dumps({k: v for k, v in out.items() if k != "state"}))
+    return 0 if out["status"] in ("finished", "interrupted") else 1
+
+
+def cmd_sample(args) -> int:
+    from .synthesis.generate import generate
+
+    out = generate(args.run, args.out, args.path, args.frames, args.temperature, args.samples, args.seed, args.speed,
+                   args.csv, args.render_frames, args.style)
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluation.evaluate import evaluate_runs
+
+    out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed)
+    print(json.dumps(out["summary"], indent=2))
+    return 0
+
+
+def cmd_download(args) -> int:
+    from .data.download import download
+
+    print(json.dumps(download(args.dest)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="moglow-jax", description="MoGlow motion synthesis in JAX")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a model; checkpoints, metrics and curves go to --run")
+    _add_config_args(t)
+    t.add_argument("--run", required=True, help="run directory (created)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --run exactly where it stopped")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port (or $JAX_COORDINATOR_ADDRESS)")
+    t.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes (or $JAX_NUM_PROCESSES)")
+    t.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index (or $JAX_PROCESS_ID)")
+    t.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("sample", help="generate motion along a control path from a trained run")
+    s.add_argument("--run", required=True, help="run directory of a trained moglow model")
+    s.add_argument("--out", required=True, help="output folder (npz, GIF/MP4, PNG)")
+    s.add_argument("--path", default="figure-eight", help="straight, circle, figure-eight or stop-and-go (default figure-eight)")
+    s.add_argument("--csv", default=None, help="CSV of waypoints 'x,z' in metres (overrides --path)")
+    s.add_argument("--speed", type=float, default=1.2, help="walking speed along the path, m/s (default 1.2)")
+    s.add_argument("--frames", type=int, default=600, help="frames to generate at the run's frame rate (any number)")
+    s.add_argument("--temperature", type=float, default=1.0, help="scale of the prior's standard deviation, >= 0")
+    s.add_argument("--samples", type=int, default=1, help="independent samples along the same path")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--style", default=None, help="style label for style-conditioned runs")
+    s.add_argument("--render-frames", type=int, default=300, help="frames of the animation to render (default 300)")
+    s.set_defaults(func=cmd_sample)
+
+    e = sub.add_parser("evaluate", help="held-out NLL and motion metrics of one or more runs, with a report")
+    e.add_argument("--runs", nargs="+", required=True, help="run directories")
+    e.add_argument("--out", required=True, help="output folder (metrics.json, report.md, plots)")
+    e.add_argument("--split", default="test", help="train, val or test (default test)")
+    e.add_argument("--bvh-dir", default=None, help="evaluate on a folder of BVH files instead of a split")
+    e.add_argument("--data", default=None, help="dataset folder")
+    e.add_argument("--samples", type=int, default=3, help="samples per real clip's controls (for diversity)")
+    e.add_argument("--max-clips", type=int, default=0, help="limit the clips (0: all)")
+    e.add_argument("--seed", type=int, default=0)
+    e.set_defaults(func=cmd_evaluate)
+
+    d = sub.add_parser("download", help="fetch the Bandai-Namco dataset 2 (verified, resumable)")
+    d.add_argument("--dest", required=True, help="destination folder")
+    d.set_defaults(func=cmd_download)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        print(f"moglow-jax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

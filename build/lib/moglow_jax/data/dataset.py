@@ -1,0 +1,298 @@
+"""The locomotion dataset: splits, labels, cached featurisation, augmentation, normalisation, windows.
+
+Data location: the ``data_dir`` argument, else ``$MOGLOW_DATA``, else ``../shared/data/bandai-locomotion``
+relative to the working directory. Cache: ``$MOGLOW_CACHE`` or ``~/.cache/moglow-jax``; one ``.npz`` per
+(split, settings), keyed by the files' names, sizes and modification times, the settings and
+:data:`FEATURE_VERSION`, written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bvh import read_bvh
+from .features import Features, Skeleton, bvh_features, mirror, time_reverse
+
+FEATURE_VERSION = 1
+DEFAULT_DATA_DIR = Path("..") / "shared" / "data" / "bandai-locomotion"
+NAME_PATTERN = re.compile(r"dataset-2_(?P<content>[a-z-]+)_(?P<style>[a-z]+)_(?P<take>\d+)\.bvh(\.gz)?$")
+CONTENTS = ("run", "walk", "walk-turn-left", "walk-turn-right")
+STYLES = ("active", "elderly", "exhausted", "feminine", "masculine", "normal", "youthful")
+
+
+class DataNotFoundError(FileNotFoundError):
+    pass
+
+
+def resolve_data_dir(data_dir=None) -> Path:
+    path = Path(data_dir or os.environ.get("MOGLOW_DATA") or DEFAULT_DATA_DIR)
+    if not (path / "splits").is_dir():
+        raise DataNotFoundError(
+            f"motion data not found at {path.resolve()} (no splits/ folder). Get it with "
+            f"`moglow-jax download --dest {path}` (fetches the Bandai-Namco dataset 2 from GitHub and verifies it), "
+            f"or point --data / $MOGLOW_DATA at a copy laid out as ds2/*.bvh.gz with splits/*.txt."
+        )
+    return path
+
+
+def split_files(data_dir, split: str) -> list[Path]:
+    data_dir = resolve_data_dir(data_dir)
+    listing = data_dir / "splits" / f"{split}.txt"
+    if not listing.exists():
+        raise DataNotFoundError(f"no split file {listing} (expected train, val or test)")
+    rels = [l.strip() for l in listing.read_text().splitlines() if l.strip()]
+    missing = [r for r in rels if not (data_dir / r).exists()]
+    if missing:
+        raise DataNotFoundError(f"{listing}: {len(missing)} listed files are missing under {data_dir}, e.g. {missing[0]}")
+    return [data_dir / r for r in rels]
+
+
+def labels(path) -> dict:
+    """``content``, ``style`` and ``take`` from a file name ``dataset-2_<content>_<style>_<take>.bvh[.gz]``."""
+    m = NAME_PATTERN.search(Path(path).name)
+    if not m:
+        raise ValueError(f"{path}: file name does not follow dataset-2_<content>_<style>_<take>.bvh")
+    return {"content": m["content"], "style": m["style"], "take": int(m["take"])}
+
+
+@dataclass(frozen=True)
+class FeatureSettings:
+    fps: float = 20.0
+    smoothing_s: float = 0.25
+
+
+@dataclass
+class Clip:
+    name: str
+    content: str
+    style: str
+    features: Features
+    augmentation: str = "none"  # none, mirror, reverse, mirror+reverse
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("MOGLOW_CACHE", Path.home() / ".cache" / "moglow-jax"))
+
+
+def _cache_key(files: list[Path], settings: FeatureSettings) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"v": FEATURE_VERSION, "settings": asdict(settings)}, sort_keys=True).encode())
+    for f in files:
+        st = f.stat()
+        h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:20]
+
+
+def load_clips(files: list[Path], settings: FeatureSettings = FeatureSettings(), cache: bool = True) -> list[Clip]:
+    """Featurise BVH files (any folder), through the cache."""
+    files = [Path(f) for f in files]
+    cache_file = _cache_dir() / f"features-{_cache_key(files, settings)}.npz" if cache else None
+    if cache_file is not None and cache_file.exists():
+        try:
+            return _read_cache(cache_file, files, settings)
+        except Exception:  # a damaged cache is rebuilt, never trusted
+            pass
+    clips = []
+    skeleton = None
+    for f in files:
+        bvh = read_bvh(f)
+        skeleton = skeleton or Skeleton.from_bvh(bvh)
+        try:
+            lab = labels(f)
+        except ValueError:
+            lab = {"content": "unknown", "style": "unknown"}
+        clips.append(Clip(f.name, lab["content"], lab["style"], bvh_features(bvh, settings.fps, settings.smoothing_s, skeleton)))
+    if cache_file is not None:
+        _write_cache(cache_file, clips)
+    return clips
+
+
+def _write_cache(path: Path, clips: list[Clip]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lengths = np.array([c.features.num_frames for c in clips])
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
+    np.savez(
+        tmp,
+        poses=np.concatenate([c.features.poses for c in clips]),
+        root=np.concatenate([c.features.root for c in clips]),
+        controls=np.concatenate([c.features.controls for c in clips]),
+        lengths=lengths,
+        names=np.array([c.name for c in clips]),
+        content=np.array([c.content for c in clips]),
+        style=np.array([c.style for c in clips]),
+        joints=np.array(clips[0].features.skeleton.pose_joints),
+    )
+    tmp.replace(path)
+
+
+def _read_cache(path: Path, files: list[Path], settings: FeatureSettings) -> list[Clip]:
+    with np.load(path) as z:
+        if list(z["names"]) != [f.name for f in files]:
+            raise ValueError("stale cache")
+        skeleton = Skeleton(tuple(str(j) for j in z["joints"]))
+        bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
+        poses, root, controls = z["poses"], z["root"], z["controls"]
+        return [
+            Clip(str(n), str(c), str(s), Features(poses[a:b], root[a:b], controls[a:b], settings.fps, skeleton))
+            for n, c, s, a, b in zip(z["names"], z["content"], z["style"], bounds[:-1], bounds[1:])
+        ]
+
+
+def load_split(split: str, data_dir=None, settings: FeatureSettings = FeatureSettings(), cache: bool = True) -> list[Clip]:
+    return load_clips(split_files(data_dir, split), settings, cache)
+
+
+def augment(clips: list[Clip], mirrored: bool = True, reversed_: bool = True) -> list[Clip]:
+    """Each clip, plus its mirror image and its time reversal (and both), as the paper's augmentation."""
+    out = []
+    for c in clips:
+        variants = [("none", c.features)]
+        if mirrored:
+            variants.append(("mirror", mirror(c.features)))
+        if reversed_:
+            variants += [(f"{a}+reverse" if a != "none" else "reverse", time_reverse(f)) for a, f in list(variants)]
+        out += [Clip(c.name, c.content, c.style, f, a) for a, f in variants]
+    return out
+
+
+#: Pose features that never vary (the hips' local x and z: the root *is* the projected hips) would give
+#: the flow a singular density and an unbounded likelihood. They are normalised with this scale (metres)
+#: and jittered with unit Gaussian noise in normalised units (1 mm) in training and evaluation windows.
+CONSTANT_FEATURE_JITTER_M = 1e-3
+
+
+@dataclass
+class Normaliser:
+    """Per-feature mean and standard deviation (poses: D values, controls: C values), saved with a model.
+
+    ``constant``: pose features with no variance in the fitting data (see :data:`CONSTANT_FEATURE_JITTER_M`).
+    """
+
+    pose_mean: np.ndarray
+    pose_std: np.ndarray
+    control_mean: np.ndarray
+    control_std: np.ndarray
+    constant: np.ndarray = None
+
+    def __post_init__(self):
+        if self.constant is None:
+            self.constant = np.zeros(len(self.pose_mean), bool)
+        self.constant = np.asarray(self.constant, bool)
+
+    @classmethod
+    def fit(cls, clips: list[Clip], eps: float = 1e-4) -> "Normaliser":
+        poses = np.concatenate([c.features.pose_vectors() for c in clips])
+        controls = np.concatenate([c.features.controls for c in clips])
+        std = poses.std(0)
+        constant = std < 1e-9
+        std = np.where(constant, CONSTANT_FEATURE_JITTER_M, np.maximum(std, eps))
+        return cls(poses.mean(0), std, controls.mean(0), np.maximum(controls.std(0), eps), constant)
+
+    def jitter(self, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Unit noise (normalised units) on the constant features; other features untouched."""
+        if not self.constant.any():
+            return poses
+        poses = poses.copy()
+        poses[..., self.constant] += rng.standard_normal(poses[..., self.constant].shape).astype(poses.dtype)
+        return poses
+
+    def poses(self, x):
+        return (x - self.pose_mean) / self.pose_std
+
+    def controls(self, c):
+        return (c - self.control_mean) / self.control_std
+
+    def unposes(self, x):
+        return x * self.pose_std + self.pose_mean
+
+    def uncontrols(self, c):
+        return c * self.control_std + self.control_mean
+
+    def to_dict(self) -> dict:
+        return {k: np.asarray(v).tolist() for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Normaliser":
+        return cls(**{k: np.asarray(v, np.float64) for k, v in d.items()})
+
+
+@dataclass
+class WindowSampler:
+    """Random training windows of ``window`` frames, drawn without materialising them.
+
+    Holds the normalised frames of all clips concatenated (memory grows with the frames in the dataset)
+    and the valid start indices; batch ``i`` is drawn from ``numpy.random.default_rng([seed, i])``, so
+    the data order is a pure function of ``(seed, step)`` and a resumed run sees the same batches.
+    """
+
+    poses: np.ndarray  # (total_frames, D) float32, normalised
+    controls: np.ndarray  # (total_frames, C) float32, normalised
+    starts: np.ndarray  # valid window starts, into the concatenated arrays
+    style: np.ndarray  # per-frame style index
+    content: np.ndarray  # per-frame content index
+    window: int
+    batch_size: int
+    seed: int = 0
+    shard: tuple[int, int] = (0, 1)  # (index, count): each process takes its slice of every batch
+    normaliser: Normaliser | None = None
+    _index: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self._index = np.arange(self.window)
+
+    @classmethod
+    def from_clips(cls, clips: list[Clip], normaliser: Normaliser, window: int, batch_size: int, seed: int = 0, shard=(0, 1)):
+        usable = [c for c in clips if c.features.num_frames >= window]
+        if not usable:
+            raise ValueError(f"no clip has the {window} frames a training window needs")
+        poses = np.concatenate([normaliser.poses(c.features.pose_vectors()) for c in usable]).astype(np.float32)
+        controls = np.concatenate([normaliser.controls(c.features.controls) for c in usable]).astype(np.float32)
+        lengths = np.array([c.features.num_frames for c in usable])
+        offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        starts = np.concatenate([o + np.arange(n - window + 1) for o, n in zip(offsets, lengths)])
+        style = np.repeat([STYLES.index(c.style) if c.style in STYLES else 0 for c in usable], lengths)
+        content = np.repeat([CONTENTS.index(c.content) if c.content in CONTENTS else 0 for c in usable], lengths)
+        return cls(poses, controls, starts, style, content, window, batch_size, seed, tuple(shard), normaliser)
+
+    @property
+    def num_windows(self) -> int:
+        return len(self.starts)
+
+    def batch(self, step: int, whole: bool = False) -> dict:
+        """Batch ``step`` (this process's shard of it, or the whole batch with ``whole=True``)."""
+        rng = np.random.default_rng([self.seed, step % 2**32])  # step -1: the init batch
+        chosen = self.starts[rng.integers(0, len(self.starts), self.batch_size)]
+        idx = chosen[:, None] + self._index[None, :]
+        poses = self.poses[idx]
+        if self.normaliser is not None:
+            poses = self.normaliser.jitter(poses, rng)
+        i, n = (0, 1) if whole else self.shard
+        per = self.batch_size // n
+        sl = slice(i * per, (i + 1) * per)
+        chosen, idx, poses = chosen[sl], idx[sl], poses[sl]
+        return {"poses": poses, "controls": self.controls[idx], "style": self.style[chosen], "content": self.content[chosen]}
+
+
+def all_windows(clips: list[Clip], normaliser: Normaliser, window: int, hop: int | None = None, seed: int = 1234) -> dict:
+    """Every window of a split with a hop (default: non-overlapping), for evaluation (constant features
+    jittered with a fixed seed, so every model sees the same windows)."""
+    hop = hop or window
+    poses, controls, styles = [], [], []
+    for c in clips:
+        p = normaliser.poses(c.features.pose_vectors()).astype(np.float32)
+        u = normaliser.controls(c.features.controls).astype(np.float32)
+        for s in range(0, c.features.num_frames - window + 1, hop):
+            poses.append(p[s : s + window])
+            controls.append(u[s : s + window])
+            styles.append(STYLES.index(c.style) if c.style in STYLES else 0)
+    if not poses:
+        raise ValueError(f"no clip has the {window} frames an evaluation window needs")
+    jittered = normaliser.jitter(np.stack(poses), np.random.default_rng(seed))
+    return {"poses": jittered, "controls": np.stack(controls), "style": np.array(styles)}

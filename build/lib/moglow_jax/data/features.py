@@ -1,0 +1,219 @@
+"""MoGlow's locomotion features: local joint positions and the root's motion as the control.
+
+Conventions (written down because everything downstream depends on them):
+
+* World frame: Y up, metres (the BVH centimetres are divided by 100), ground plane ``y = 0``.
+* Root: the ``Hips`` joint projected on the ground, ``(x, z)``. Heading ``theta``: the horizontal
+  perpendicular of the left-minus-right hip vector, ``forward = across × up = (-a_z, 0, a_x)``, smoothed
+  with a Gaussian of standard deviation ``smoothing_s / 2`` seconds (``smoothing_s = 0.25`` by default),
+  so that the step-by-step hip sway does not leak into the heading; ``theta = atan2(forward_x, forward_z)``,
+  unwrapped over time.
+* Local frame of a root: ``+Z`` is forward, ``+X`` is the character's left, ``+Y`` is up.
+  ``world = R_y(theta) @ local + (x, 0, z)`` with ``R_y(theta) = [[cos, 0, sin], [0, 1, 0], [-sin, 0, cos]]``.
+* Pose of frame ``t``: the 21 moving joints in the local frame of root ``t``: ``(frames, 21, 3)``, D = 63.
+* Control of frame ``t >= 1``: ``(lateral, forward, dtheta)``: the root displacement from ``t - 1`` to ``t``
+  in the local frame of root ``t - 1`` (metres per frame, lateral positive to the left) and the change of
+  heading (radians per frame, positive turns toward the left). ``c_0`` repeats ``c_1``
+  (the motion before the first frame is unknown); integration starts from ``root[0]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .bvh import BVH, forward_kinematics
+
+CM_TO_M = 0.01
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """Which joints make the pose, which give the heading, and how left and right pair up."""
+
+    pose_joints: tuple[str, ...]
+    hips: str = "Hips"
+    left_hip: str = "UpperLeg_L"
+    right_hip: str = "UpperLeg_R"
+
+    @classmethod
+    def from_bvh(cls, bvh: BVH, **kwargs) -> "Skeleton":
+        """All joints that are not End Sites, minus a static top root (as ``joint_Root`` of the shared data)."""
+        names = [j.name for j in bvh.joints if not j.end_site]
+        top = bvh.joints[0]
+        if top.name != kwargs.get("hips", "Hips") and np.allclose(bvh.motion[:, : len(top.channels)], bvh.motion[0, : len(top.channels)]):
+            names = names[1:]
+        return cls(tuple(names), **kwargs)
+
+    def mirror_order(self) -> np.ndarray:
+        """Index of each pose joint's mirror partner (``_L`` <-> ``_R``; itself for the spine)."""
+        idx = {n: i for i, n in enumerate(self.pose_joints)}
+        swap = lambda n: n[:-2] + "_R" if n.endswith("_L") else (n[:-2] + "_L" if n.endswith("_R") else n)
+        return np.array([idx[swap(n)] for n in self.pose_joints])
+
+
+@dataclass(frozen=True)
+class Features:
+    """One clip in MoGlow's representation (float64, metres and radians, ``fps`` frames per second)."""
+
+    poses: np.ndarray  # (F, J, 3) local joint positions
+    root: np.ndarray  # (F, 3): x, z, theta
+    controls: np.ndarray  # (F, 3): lateral, forward, dtheta per frame
+    fps: float
+    skeleton: Skeleton
+
+    @property
+    def num_frames(self) -> int:
+        return self.poses.shape[0]
+
+    def pose_vectors(self) -> np.ndarray:
+        return self.poses.reshape(self.num_frames, -1)
+
+
+def rot_y(theta: np.ndarray) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    o, z = np.ones_like(theta), np.zeros_like(theta)
+    return np.moveaxis(np.array([[c, z, s], [z, o, z], [-s, z, c]]), (0, 1), (-2, -1))
+
+
+def resample(positions: np.ndarray, fps_in: float, fps_out: float) -> np.ndarray:
+    """Linear interpolation in time of ``(F, ...)`` arrays onto ``t_k = k / fps_out`` within the clip."""
+    f = positions.shape[0]
+    if abs(fps_in - fps_out) < 1e-6 * fps_out:
+        return positions.copy()
+    duration = (f - 1) / fps_in
+    t = np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out
+    u = t * fps_in
+    i0 = np.minimum(np.floor(u).astype(int), f - 1)
+    i1 = np.minimum(i0 + 1, f - 1)
+    w = (u - i0).reshape((-1,) + (1,) * (positions.ndim - 1))
+    return positions[i0] * (1 - w) + positions[i1] * w
+
+
+def gaussian_smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Smooth along axis 0 with a Gaussian, renormalised at the clip's ends (no padding artefacts)."""
+    if sigma_frames <= 0:
+        return x.copy()
+    radius = int(np.ceil(3 * sigma_frames))
+    k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
+    f = x.shape[0]
+    out = np.zeros_like(x)
+    weight = np.zeros(f)
+    for o, w in zip(range(-radius, radius + 1), k):
+        lo, hi = max(0, -o), min(f, f - o)
+        if lo >= hi:
+            continue
+        out[lo:hi] += w * x[lo + o : hi + o]
+        weight[lo:hi] += w
+    return out / weight.reshape((-1,) + (1,) * (x.ndim - 1))
+
+
+def controls_from_root(root: np.ndarray) -> np.ndarray:
+    """Per-frame controls ``(lateral, forward, dtheta)`` from a root trajectory ``(F, 3)`` (see module doc)."""
+    f = root.shape[0]
+    out = np.zeros((f, 3))
+    if f < 2:
+        return out
+    d = np.stack([root[1:, 0] - root[:-1, 0], np.zeros(f - 1), root[1:, 1] - root[:-1, 1]], axis=-1)
+    local = np.einsum("fba,fb->fa", rot_y(root[:-1, 2]), d)  # R^T d
+    out[1:, 0] = local[:, 0]
+    out[1:, 1] = local[:, 2]
+    out[1:, 2] = root[1:, 2] - root[:-1, 2]
+    out[0] = out[1]
+    return out
+
+
+def integrate_controls(controls: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The root trajectory ``(F, 3)`` from controls and ``start = root[0]`` (``c_0`` is not used)."""
+    f = controls.shape[0]
+    root = np.zeros((f, 3))
+    root[0] = start
+    for t in range(1, f):
+        theta = root[t - 1, 2]
+        c, s = np.cos(theta), np.sin(theta)
+        dx, dz = controls[t, 0], controls[t, 1]
+        root[t, 0] = root[t - 1, 0] + c * dx + s * dz
+        root[t, 1] = root[t - 1, 1] - s * dx + c * dz
+        root[t, 2] = theta + controls[t, 2]
+    return root
+
+
+def world_positions(bvh: BVH, skeleton: Skeleton, fps: float | None = None) -> np.ndarray:
+    """World positions of the pose joints in metres, resampled to ``fps``: ``(F, J, 3)``."""
+    pos = forward_kinematics(bvh) * CM_TO_M
+    idx = [bvh.names.index(n) for n in skeleton.pose_joints]
+    pos = pos[:, idx]
+    return resample(pos, bvh.fps, fps or bvh.fps)
+
+
+def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25) -> np.ndarray:
+    names = skeleton.pose_joints
+    hips = world[:, names.index(skeleton.hips)]
+    across = world[:, names.index(skeleton.left_hip)] - world[:, names.index(skeleton.right_hip)]
+    forward = np.stack([-across[:, 2], across[:, 0]], axis=-1)  # (x, z) of across × up
+    forward = gaussian_smooth(forward, 0.5 * smoothing_s * fps)
+    theta = np.unwrap(np.arctan2(forward[:, 0], forward[:, 1]))
+    return np.stack([hips[:, 0], hips[:, 2], theta], axis=-1)
+
+
+def featurise(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25) -> Features:
+    """Features from world joint positions ``(F, J, 3)`` in metres at ``fps``."""
+    root = root_trajectory(world, skeleton, fps, smoothing_s)
+    offset = world - np.stack([root[:, 0], np.zeros(len(root)), root[:, 1]], axis=-1)[:, None, :]
+    local = np.einsum("fba,fjb->fja", rot_y(root[:, 2]), offset)
+    return Features(local, root, controls_from_root(root), fps, skeleton)
+
+
+def bvh_features(bvh: BVH, fps: float = 20.0, smoothing_s: float = 0.25, skeleton: Skeleton | None = None) -> Features:
+    skeleton = skeleton or Skeleton.from_bvh(bvh)
+    return featurise(world_positions(bvh, skeleton, fps), skeleton, fps, smoothing_s)
+
+
+def reconstruct(features: Features, start=None) -> np.ndarray:
+    """World joint positions ``(F, J, 3)`` by integrating the controls from ``start`` (default ``root[0]``)
+    and placing the local poses: the inverse of :func:`featurise`."""
+    root = integrate_controls(features.controls, features.root[0] if start is None else np.asarray(start))
+    return place_poses(features.poses, root)
+
+
+def place_poses(poses: np.ndarray, root: np.ndarray) -> np.ndarray:
+    """World positions from local poses ``(F, J, 3)`` and a root trajectory ``(F, 3)``."""
+    world = np.einsum("fab,fjb->fja", rot_y(root[:, 2]), poses)
+    return world + np.stack([root[:, 0], np.zeros(len(root)), root[:, 1]], axis=-1)[:, None, :]
+
+
+# -------------------------------------------------------------------------------------- augmentation
+
+
+def mirror(features: Features) -> Features:
+    """Reflect across the character's sagittal plane: local ``x -> -x`` with ``_L``/``_R`` swapped; the
+    world trajectory is reflected across ``x = 0`` (``theta -> -theta``); lateral motion and heading change
+    flip sign. Applied twice it is the identity."""
+    order = features.skeleton.mirror_order()
+    poses = features.poses[:, order] * np.array([-1.0, 1.0, 1.0])
+    root = features.root * np.array([-1.0, 1.0, -1.0])
+    controls = features.controls * np.array([-1.0, 1.0, -1.0])
+    return replace(features, poses=poses, root=root, controls=controls)
+
+
+def time_reverse(features: Features) -> Features:
+    """Frames in reverse order (the character walks backwards along the reversed path); the controls are
+    recomputed from the reversed root trajectory. Applied twice it is the identity."""
+    root = features.root[::-1].copy()
+    return replace(features, poses=features.poses[::-1].copy(), root=root, controls=controls_from_root(root))
+
+
+#: Parent of each pose joint of the Bandai-Namco skeleton (``None`` for the hips), for drawing bones.
+BANDAI_PARENTS = {
+    "Hips": None, "Spine": "Hips", "Chest": "Spine", "Neck": "Chest", "Head": "Neck",
+    "Shoulder_L": "Chest", "UpperArm_L": "Shoulder_L", "LowerArm_L": "UpperArm_L", "Hand_L": "LowerArm_L",
+    "Shoulder_R": "Chest", "UpperArm_R": "Shoulder_R", "LowerArm_R": "UpperArm_R", "Hand_R": "LowerArm_R",
+    "UpperLeg_L": "Hips", "LowerLeg_L": "UpperLeg_L", "Foot_L": "LowerLeg_L", "Toes_L": "Foot_L",
+    "UpperLeg_R": "Hips", "LowerLeg_R": "UpperLeg_R", "Foot_R": "LowerLeg_R", "Toes_R": "Foot_R",
+}
+
+
+def parent_indices(joint_names) -> list[int]:
+    names = list(joint_names)
+    return [-1 if BANDAI_PARENTS.get(n) is None else names.index(BANDAI_PARENTS[n]) for n in names]

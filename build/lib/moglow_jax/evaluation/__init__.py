@@ -1,0 +1,1 @@
+"""Evaluation: held-out likelihood and motion-quality metrics, with a report."""

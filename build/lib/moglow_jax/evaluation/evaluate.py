@@ -1,0 +1,154 @@
+"""Evaluate runs on a split (or a folder of BVH files): held-out NLL and motion metrics, JSON and markdown.
+
+NLL: windows of ``tau + T`` frames (``T = 64``, the fixed-length model's window; ``tau`` from the
+MoGlow-type runs, 10 by default), hop ``T``; autoregressive models are scored on the last ``T`` frames
+given the first ``tau``, the fixed-length model on the last ``T`` frames alone, so all score the same frames.
+Motion metrics: for every clip, each model generates along the clip's own controls from its first
+``tau`` real poses (the fixed-length model from the controls alone), ``samples`` times; the same metrics are
+computed on the real clip.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..data import dataset as D
+from ..data.features import place_poses
+from ..models import registry
+from . import metrics as M
+
+NLL_FRAMES = 64
+
+
+def _clips(split, data_dir, bvh_dir, settings, max_clips):
+    if bvh_dir:
+        files = sorted(Path(bvh_dir).glob("*.bvh*"))
+        if not files:
+            raise FileNotFoundError(f"no .bvh or .bvh.gz files in {bvh_dir}")
+        clips = D.load_clips(files, settings)
+    else:
+        clips = D.load_split(split, data_dir, settings)
+    if max_clips:
+        clips = clips[:: max(1, len(clips) // max_clips)][:max_clips]
+    return clips
+
+
+def _generate(cfg, params, normaliser, clip, samples: int, seed: int, tau: int) -> np.ndarray:
+    """Local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip."""
+    from ..models import baselines, fixed_glow, moglow
+
+    f = clip.features
+    x = normaliser.poses(f.pose_vectors()).astype(np.float32)
+    c = normaliser.controls(f.controls).astype(np.float32)
+    key = jax.random.PRNGKey(seed)
+    m = cfg.model
+    if cfg.model_type == "fixed":
+        out = fixed_glow.sample_long(m, params, key, jnp.broadcast_to(c, (samples,) + c.shape))[:, tau:]
+    else:
+        n = f.num_frames - m.tau - m.lookahead
+        cc = jnp.broadcast_to(c, (samples,) + c.shape)
+        x0 = jnp.broadcast_to(x[: m.tau], (samples, m.tau, x.shape[1]))
+        fn = moglow.sample if cfg.model_type == "moglow" else baselines.sample
+        out = jax.jit(lambda p, k: fn(m, p, k, cc, x0, 1.0, n))(params, key)
+        out = jnp.concatenate([out, jnp.zeros((samples, m.lookahead, x.shape[1]))], axis=1)[:, tau - m.tau :]
+    poses = normaliser.unposes(np.asarray(out, np.float64))
+    poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]
+    return poses.reshape(samples, poses.shape[1], -1, 3)
+
+
+def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
+    sk = [M.foot_skating(w, fps, toes) for w in worlds]
+    pairs = sum(s["contact_pairs"] for s in sk)
+    return {
+        "skate_fraction": float(sum(s["skate_fraction"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / max(pairs, 1)),
+        "contact_speed_ms": float(sum(s["contact_speed_ms"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / pairs) if pairs else float("nan"),
+        "jerk_ms3": float(np.mean([M.jerk(w, fps) for w in worlds])),
+    }
+
+
+def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samples=3, max_clips=0, seed=0) -> dict:
+    from ..training.trainer import evaluate_windows, load_params
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    loaded = [(Path(r), *load_params(r)) for r in runs]
+    cfg0 = loaded[0][1]
+    settings = D.FeatureSettings(cfg0.fps, cfg0.heading_smoothing_s)
+    clips = _clips(split, data_dir, bvh_dir, settings, max_clips)
+    tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10
+    toes = [clips[0].features.skeleton.pose_joints.index(n) for n in ("Toes_L", "Toes_R")]
+    long_clips = [c for c in clips if c.features.num_frames >= tau + 16]
+    real_worlds = [place_poses(c.features.poses[tau:], c.features.root[tau:]) for c in long_clips]
+    table = {"real data": {**_motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
+                           "diversity_m": None, "frechet_kinetic": None}}
+    real_feats = np.stack([M.kinetic_features(w, cfg0.fps) for w in real_worlds])
+    for run, cfg, params, normaliser in loaded:
+        name = f"{cfg.model_type} ({run.name})"
+        spec = registry.spec(cfg.model_type)
+        row = {}
+        windows = D.all_windows(clips, normaliser, tau + NLL_FRAMES)
+        if spec.eval_nll is not None:
+            if cfg.model_type == "fixed":
+                windows = {k: (v[:, tau:] if k in ("poses", "controls") else v) for k, v in windows.items()}
+            else:
+                windows = {k: (v[:, tau - cfg.model.tau :] if k in ("poses", "controls") else v) for k, v in windows.items()}
+            nll = evaluate_windows(cfg, params, windows)
+            row["nll_nats_per_dim"] = nll
+            row["bits_per_frame"] = nll * cfg.model.pose_dim / math.log(2)
+        else:
+            row["nll_nats_per_dim"] = row["bits_per_frame"] = None
+        row["nll_windows"] = int(len(windows["poses"]))
+        gen_worlds, divs = [], []
+        for i, clip in enumerate(long_clips):
+            poses = _generate(cfg, params, normaliser, clip, samples, seed + i, tau)
+            worlds = np.stack([place_poses(p, clip.features.root[tau:]) for p in poses])
+            gen_worlds.append(worlds[0])
+            divs.append(M.diversity(worlds))
+        row.update(_motion_metrics(gen_worlds, cfg.fps, toes))
+        row["diversity_m"] = float(np.nanmean(divs)) if samples > 1 else float("nan")
+        row["frechet_kinetic"] = M.frechet_distance(real_feats, np.stack([M.kinetic_features(w, cfg.fps) for w in gen_worlds]))
+        table[name] = row
+    summary = {"split": bvh_dir or split, "clips": len(long_clips), "samples_per_clip": samples, "table": table,
+               "thresholds": {"contact_height_m": M.CONTACT_HEIGHT_M, "skate_speed_ms": M.SKATE_SPEED_MS}}
+    (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
+    _report(out_dir, summary)
+    return {"summary": summary}
+
+
+def _fmt(v, digits=3):
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def _report(out_dir: Path, summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = [("nll_nats_per_dim", "NLL (nats/dim)"), ("bits_per_frame", "bits/frame"), ("skate_fraction", "skating fraction"),
+            ("contact_speed_ms", "contact speed (m/s)"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
+            ("frechet_kinetic", "Fréchet kinetic")]
+    lines = [f"# Evaluation on {summary['split']} ({summary['clips']} clips, {summary['samples_per_clip']} samples each)", "",
+             "| model | " + " | ".join(c[1] for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, row in summary["table"].items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(row.get(k), 1 if k == "bits_per_frame" else 3) for k, _ in cols) + " |")
+    t = summary["thresholds"]
+    lines += ["", f"Foot contact: toe height < {t['contact_height_m']} m in consecutive frames; skating: horizontal toe speed > "
+              f"{t['skate_speed_ms']} m/s. See `moglow_jax/evaluation/metrics.py` for every definition.", "", "![metrics](metrics.png)"]
+    (out_dir / "report.md").write_text("\n".join(lines) + "\n")
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3.2))
+    names = list(summary["table"])
+    for ax, (k, label) in zip(axes, [cols[2], cols[4], cols[5], cols[6]]):
+        vals = [summary["table"][n].get(k) or 0.0 for n in names]
+        ax.bar(range(len(names)), [0 if (isinstance(v, float) and math.isnan(v)) else v for v in vals])
+        ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=7)
+        ax.set_title(label, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out_dir / "metrics.png", dpi=100)
+    plt.close(fig)

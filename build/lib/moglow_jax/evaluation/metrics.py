@@ -1,0 +1,68 @@
+"""Motion metrics on world joint positions ``(F, J, 3)`` in metres, Y up, at ``fps`` frames per second.
+
+* Foot skating: a toe joint (``Toes_L``/``Toes_R``) is in contact in a pair of consecutive frames when
+  its height is below :data:`CONTACT_HEIGHT_M` (6 cm; the toe joint sits about 4.3 cm above the floor when
+  planted in this data) in both; the pair skates when the toe's horizontal speed exceeds
+  :data:`SKATE_SPEED_MS` (0.25 m/s; 95% of real contact pairs are slower). Reported: the fraction of contact
+  pairs that skate, and the mean horizontal speed over contact pairs (m/s).
+* Jerk: mean magnitude of the third time-derivative of joint positions (m/s^3), finite differences.
+* Diversity: mean over frames and joints of the standard deviation across samples drawn for the same
+  controls (m); 0 for a deterministic model.
+* Fréchet kinetic distance: per clip, per-joint mean kinetic energy (``0.5 |v|^2``, unit mass, m^2/s^2)
+  and mean acceleration magnitude (m/s^2) form a 2J-vector; the Fréchet distance between Gaussians
+  fitted to the real and generated sets of vectors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CONTACT_HEIGHT_M = 0.06
+SKATE_SPEED_MS = 0.25
+
+
+def foot_skating(world: np.ndarray, fps: float, toe_indices) -> dict:
+    speeds, skating = [], []
+    for j in toe_indices:
+        y = world[:, j, 1]
+        v = np.linalg.norm(np.diff(world[:, j][:, [0, 2]], axis=0), axis=1) * fps
+        contact = (y[1:] < CONTACT_HEIGHT_M) & (y[:-1] < CONTACT_HEIGHT_M)
+        speeds.append(v[contact])
+        skating.append(v[contact] > SKATE_SPEED_MS)
+    speeds, skating = np.concatenate(speeds), np.concatenate(skating)
+    return {"contact_pairs": int(len(speeds)), "skate_fraction": float(skating.mean()) if len(speeds) else float("nan"),
+            "contact_speed_ms": float(speeds.mean()) if len(speeds) else float("nan")}
+
+
+def jerk(world: np.ndarray, fps: float) -> float:
+    if len(world) < 4:
+        return float("nan")
+    d3 = np.diff(world, n=3, axis=0) * fps**3
+    return float(np.linalg.norm(d3, axis=-1).mean())
+
+
+def kinetic_features(world: np.ndarray, fps: float) -> np.ndarray:
+    v = np.diff(world, axis=0) * fps
+    a = np.diff(world, n=2, axis=0) * fps**2
+    return np.concatenate([0.5 * (v**2).sum(-1).mean(0), np.linalg.norm(a, axis=-1).mean(0)])
+
+
+def _sqrtm_psd(m: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh((m + m.T) / 2)
+    return (v * np.sqrt(np.clip(w, 0, None))) @ v.T
+
+
+def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Fréchet distance between Gaussians fitted to the rows of ``a`` and ``b``."""
+    mu_a, mu_b = a.mean(0), b.mean(0)
+    ca, cb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
+    s = _sqrtm_psd(ca)
+    cross = np.sqrt(np.clip(np.linalg.eigvalsh(s @ cb @ s), 0, None)).sum()
+    return float(((mu_a - mu_b) ** 2).sum() + np.trace(ca) + np.trace(cb) - 2 * cross)
+
+
+def diversity(samples: np.ndarray) -> float:
+    """``samples``: ``(S, F, J, 3)`` for the same controls."""
+    if samples.shape[0] < 2:
+        return float("nan")
+    return float(np.linalg.norm(samples - samples.mean(0), axis=-1).mean() * np.sqrt(samples.shape[0] / (samples.shape[0] - 1)))

@@ -1,0 +1,106 @@
+"""The bijector contract.
+
+A bijector is an immutable (frozen dataclass) object that holds *static configuration only*
+(sizes, options). Its parameters live in a separate pytree, so every function is pure and works
+under ``jit``, ``grad`` and ``vmap``.
+
+Directions follow the paper and distrax/TFP:
+
+* ``forward(params, z, context=None) -> (x, log_det)`` is the **generative** direction,
+  latent ``z`` to data ``x = f(z)``; ``log_det = log|det df/dz|``.
+* ``inverse(params, x, context=None) -> (z, log_det)`` is the **normalising** direction,
+  ``z = f^{-1}(x)``; ``log_det = log|det df^{-1}/dx|``.
+
+At corresponding points the two log-determinants are negatives of each other, and the
+change of variables gives the exact density ``log p(x) = log p_Z(f^{-1}(x)) + inverse log_det``.
+
+* ``init(key, x, context=None) -> params`` builds the parameter pytree. Layers that need it
+  (ActNorm) initialise from the data-side batch ``x``; there are no "initialised" flags.
+
+Shapes: ``x`` and ``z`` are ``batch_shape + (dim,)``; ``context`` is ``batch_shape + (context_dim,)``
+(or broadcastable to it); ``log_det`` is ``batch_shape``. Bad shapes or dtypes raise ``ValueError``
+naming the layer and the expected shape, at trace time.
+
+Frozen parameters: a few layers carry non-trainable arrays in their pytree (the LU layer's
+permutation matrix and signs). They are float arrays wrapped in ``lax.stop_gradient`` inside the layer,
+so their gradient is exactly zero and Adam leaves them unchanged; their names are in
+:data:`FROZEN_KEYS` (use :func:`trainable_mask` with ``optax.masked`` for weight decay).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Params = Any
+Array = jax.Array
+
+#: Pytree keys of non-trainable arrays (their gradient is zero by construction).
+FROZEN_KEYS = frozenset({"permutation", "sign"})
+
+
+@runtime_checkable
+class Bijector(Protocol):
+    """Structural type of every bijector in :mod:`moglow_jax.flows`."""
+
+    dim: int
+
+    def init(self, key: Array, x: Array, context: Array | None = None) -> Params: ...
+
+    def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]: ...
+
+    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]: ...
+
+
+def check_input(layer: str, x: Any, dim: int, name: str = "input") -> Array:
+    """Validate ``x`` as ``batch_shape + (dim,)`` floats; return it as an array."""
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        raise ValueError(f"{layer}: {name} must be a floating-point array, got dtype {x.dtype}")
+    if x.ndim < 1 or x.shape[-1] != dim:
+        raise ValueError(
+            f"{layer}: {name} must have shape batch_shape + ({dim},), got shape {tuple(x.shape)}"
+        )
+    return x
+
+
+def check_context(layer: str, context: Any, context_dim: int, batch_shape: tuple[int, ...]) -> Array | None:
+    """Validate a context of shape ``batch_shape + (context_dim,)`` (broadcastable); ``context_dim == 0`` means none."""
+    if context_dim == 0:
+        if context is not None:
+            raise ValueError(f"{layer}: takes no context (context_dim=0), but a context was given")
+        return None
+    if context is None:
+        raise ValueError(f"{layer}: needs a context of shape batch_shape + ({context_dim},), got None")
+    context = jnp.asarray(context)
+    if not jnp.issubdtype(context.dtype, jnp.floating):
+        raise ValueError(f"{layer}: context must be a floating-point array, got dtype {context.dtype}")
+    if context.ndim < 1 or context.shape[-1] != context_dim:
+        raise ValueError(
+            f"{layer}: context must have shape batch_shape + ({context_dim},), got shape {tuple(context.shape)}"
+        )
+    try:
+        np.broadcast_shapes(context.shape[:-1], batch_shape)
+    except ValueError:
+        raise ValueError(
+            f"{layer}: context batch shape {tuple(context.shape[:-1])} does not broadcast to the input's "
+            f"batch shape {batch_shape}"
+        ) from None
+    return jnp.broadcast_to(context, batch_shape + (context_dim,))
+
+
+def sum_last(v: Array, batch_shape: tuple[int, ...]) -> Array:
+    """Sum per-channel log-scales to a ``batch_shape`` log-determinant."""
+    return jnp.broadcast_to(jnp.sum(v, axis=-1), batch_shape)
+
+
+def trainable_mask(params: Params) -> Params:
+    """Pytree of bools, False at frozen leaves (see :data:`FROZEN_KEYS`), for ``optax.masked``."""
+
+    def mark(path, _):
+        return not any(getattr(p, "key", None) in FROZEN_KEYS for p in path)
+
+    return jax.tree_util.tree_map_with_path(mark, params)

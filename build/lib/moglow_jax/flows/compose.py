@@ -1,0 +1,149 @@
+"""Composition: ``Chain``, ``Invert`` and ``Stack`` (K identical steps under ``lax.scan``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from .base import Array, Bijector, Params, check_input
+
+
+@dataclass(frozen=True)
+class Chain:
+    """Composition ``f = b_1 ∘ b_2 ∘ ... ∘ b_n`` (the distrax/TFP order).
+
+    * ``forward`` (generative) applies ``b_n.forward`` first and ``b_1.forward`` last.
+    * ``inverse`` (normalising) applies ``b_1.inverse`` first: the list reads in the data-to-latent
+      order, so ``Chain([ActNorm, LULinear, AffineCoupling])`` is a Glow step as the paper draws it.
+    * ``init`` initialises the members in the normalising order, feeding each the previous member's
+      output, so data-dependent layers see the data they will normalise.
+
+    ``params`` is a tuple with one entry per member.
+    """
+
+    bijectors: tuple
+
+    def __init__(self, bijectors: Sequence[Bijector]):
+        bijectors = tuple(bijectors)
+        if not bijectors:
+            raise ValueError("Chain: needs at least one bijector")
+        dims = {b.dim for b in bijectors}
+        if len(dims) != 1:
+            raise ValueError(f"Chain: all members must have the same dim, got {[b.dim for b in bijectors]}")
+        object.__setattr__(self, "bijectors", bijectors)
+
+    @property
+    def dim(self) -> int:
+        return self.bijectors[0].dim
+
+    def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
+        x = check_input("Chain.init", x, self.dim)
+        params = []
+        for k, b in zip(jax.random.split(key, len(self.bijectors)), self.bijectors):
+            p = b.init(k, x, context)
+            x, _ = b.inverse(p, x, context)
+            params.append(p)
+        return tuple(params)
+
+    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
+        x = check_input("Chain.inverse", x, self.dim)
+        total = jnp.zeros(x.shape[:-1], x.dtype)
+        for b, p in zip(self.bijectors, params):
+            x, ld = b.inverse(p, x, context)
+            total = total + ld
+        return x, total
+
+    def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
+        z = check_input("Chain.forward", z, self.dim)
+        total = jnp.zeros(z.shape[:-1], z.dtype)
+        for b, p in zip(reversed(self.bijectors), reversed(params)):
+            z, ld = b.forward(p, z, context)
+            total = total + ld
+        return z, total
+
+
+@dataclass(frozen=True)
+class Invert:
+    """The inverse bijector: ``Invert(b).forward = b.inverse`` and ``Invert(b).inverse = b.forward``.
+
+    ``init`` delegates to ``b.init`` on the given ``x`` (for data-dependent layers, ``x`` is then taken
+    as ``b``'s data-side batch).
+    """
+
+    bijector: Bijector
+
+    @property
+    def dim(self) -> int:
+        return self.bijector.dim
+
+    def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
+        return self.bijector.init(key, x, context)
+
+    def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
+        return self.bijector.inverse(params, z, context)
+
+    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
+        return self.bijector.forward(params, x, context)
+
+
+@dataclass(frozen=True)
+class Stack:
+    """``num_steps`` copies of ``step`` with their own parameters, stacked on a leading axis.
+
+    Equals ``Chain([step] * num_steps)`` with parameters ``params[k]`` for copy ``k``: ``inverse`` runs
+    copy 0 first, ``forward`` runs copy ``num_steps - 1`` first. With ``unroll=False`` (default) the
+    steps run under ``lax.scan``, so tracing and compiling cost the same for any ``num_steps``;
+    ``unroll=True`` is a Python loop over the same parameters, kept as the reference for tests.
+    """
+
+    step: Bijector
+    num_steps: int
+    unroll: bool = False
+
+    def __post_init__(self):
+        if self.num_steps < 1:
+            raise ValueError(f"Stack: num_steps must be >= 1, got {self.num_steps}")
+
+    @property
+    def dim(self) -> int:
+        return self.step.dim
+
+    def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
+        x = check_input("Stack.init", x, self.dim)
+
+        def body(x, k):
+            p = self.step.init(k, x, context)
+            x, _ = self.step.inverse(p, x, context)
+            return x, p
+
+        _, params = lax.scan(body, x, jax.random.split(key, self.num_steps))
+        return params
+
+    def _loop(self, fn, params, x, context, reverse: bool):
+        total = jnp.zeros(x.shape[:-1], x.dtype)
+        if self.unroll:
+            order = range(self.num_steps - 1, -1, -1) if reverse else range(self.num_steps)
+            for k in order:
+                x, ld = fn(jax.tree_util.tree_map(lambda a: a[k], params), x, context)
+                total = total + ld
+            return x, total
+
+        def body(carry, p):
+            x, total = carry
+            x, ld = fn(p, x, context)
+            return (x, total + ld), None
+
+        (x, total), _ = lax.scan(body, (x, total), params, reverse=reverse)
+        return x, total
+
+    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
+        x = check_input("Stack.inverse", x, self.dim)
+        return self._loop(self.step.inverse, params, x, context, reverse=False)
+
+    def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
+        z = check_input("Stack.forward", z, self.dim)
+        return self._loop(self.step.forward, params, z, context, reverse=True)

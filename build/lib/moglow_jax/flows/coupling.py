@@ -1,0 +1,124 @@
+"""Affine coupling (RealNVP/Glow) with a pluggable Flax conditioner."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from .base import Array, Params, check_context, check_input
+from .conditioners import MLP
+
+ScaleKind = Literal["sigmoid", "exp", "additive"]
+
+
+def coupling_scale(raw: Array, kind: ScaleKind, clamp: float = 2.0) -> tuple[Array, Array]:
+    """``(scale, log_scale)`` from the conditioner's raw output.
+
+    * ``sigmoid``: ``scale = sigmoid(raw + 2) + 1e-6`` (Glow's default; scale in (1e-6, 1 + 1e-6)).
+    * ``exp``: ``log_scale = clamp * tanh(raw / clamp)``, a soft clamp to (-clamp, clamp).
+    * ``additive``: ``scale = 1``.
+    """
+    if kind == "sigmoid":
+        scale = jax.nn.sigmoid(raw + 2.0) + 1e-6
+        return scale, jnp.log(scale)
+    if kind == "exp":
+        log_scale = clamp * jnp.tanh(raw / clamp)
+        return jnp.exp(log_scale), log_scale
+    if kind == "additive":
+        return jnp.ones_like(raw), jnp.zeros_like(raw)
+    raise ValueError(f"coupling scale must be 'sigmoid', 'exp' or 'additive', got {kind!r}")
+
+
+def split_shift_raw(h: Array, kind: ScaleKind) -> tuple[Array, Array]:
+    """Shift from the even output channels, raw scale from the odd ones (all shift when additive)."""
+    if kind == "additive":
+        return h, jnp.zeros_like(h)
+    return h[..., 0::2], h[..., 1::2]
+
+
+def affine_normalise(x_b: Array, h: Array, kind: ScaleKind, clamp: float = 2.0) -> tuple[Array, Array]:
+    """Normalising half-step ``z_b = (x_b + shift) * scale``; returns ``(z_b, log_det)``."""
+    shift, raw = split_shift_raw(h, kind)
+    scale, log_scale = coupling_scale(raw, kind, clamp)
+    return (x_b + shift) * scale, jnp.sum(log_scale, axis=-1)
+
+
+def affine_generate(z_b: Array, h: Array, kind: ScaleKind, clamp: float = 2.0) -> tuple[Array, Array]:
+    """Generative half-step ``x_b = z_b / scale - shift``; returns ``(x_b, log_det)``."""
+    shift, raw = split_shift_raw(h, kind)
+    scale, log_scale = coupling_scale(raw, kind, clamp)
+    return z_b / scale - shift, -jnp.sum(log_scale, axis=-1)
+
+
+@dataclass(frozen=True)
+class AffineCoupling:
+    """Affine coupling layer.
+
+    The first ``dim // 2`` channels ``x_a`` pass through unchanged; ``h = conditioner(x_a, context)``
+    gives a shift (even channels of ``h``) and a raw scale (odd channels) for the other
+    ``dim - dim // 2`` channels ``x_b``.
+
+    Normalising: ``z_b = (x_b + shift) * scale``, ``log_det = sum(log scale)``.
+    Generative: ``x_b = z_b / scale - shift``, ``log_det = -sum(log scale)``.
+
+    ``scale`` is chosen by ``scale_kind`` (see :func:`coupling_scale`). ``conditioner`` is a Flax module
+    with output size :attr:`conditioner_out_dim` and a zero-initialised last layer.
+    """
+
+    dim: int
+    conditioner: nn.Module
+    context_dim: int = 0
+    scale_kind: ScaleKind = "sigmoid"
+    clamp: float = 2.0
+
+    @classmethod
+    def with_mlp(cls, dim: int, context_dim: int = 0, hidden: Sequence[int] = (64, 64), **kwargs) -> "AffineCoupling":
+        """A coupling with an :class:`MLP` conditioner of the right output size."""
+        kind = kwargs.get("scale_kind", "sigmoid")
+        out = (dim - dim // 2) * (1 if kind == "additive" else 2)
+        return cls(dim, MLP(out_dim=out, hidden=tuple(hidden)), context_dim, **kwargs)
+
+    @property
+    def split(self) -> int:
+        return self.dim // 2
+
+    @property
+    def conditioner_out_dim(self) -> int:
+        return (self.dim - self.split) * (1 if self.scale_kind == "additive" else 2)
+
+    def _check(self, where: str, x: Array, context) -> tuple[Array, Array | None]:
+        x = check_input(f"AffineCoupling.{where}", x, self.dim)
+        context = check_context(f"AffineCoupling.{where}", context, self.context_dim, x.shape[:-1])
+        return x, context
+
+    def _conditioner_output(self, params: Params, x_a: Array, context: Array | None) -> Array:
+        h = self.conditioner.apply(params["conditioner"], x_a, context)
+        expected = x_a.shape[:-1] + (self.conditioner_out_dim,)
+        if h.shape != expected:
+            raise ValueError(
+                f"AffineCoupling: conditioner must return shape {expected} "
+                f"(batch + (conditioner_out_dim={self.conditioner_out_dim},)), got {h.shape}"
+            )
+        return h
+
+    def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
+        x, context = self._check("init", x, context)
+        return {"conditioner": self.conditioner.init(key, x[..., : self.split], context)}
+
+    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
+        x, context = self._check("inverse", x, context)
+        x_a, x_b = x[..., : self.split], x[..., self.split :]
+        h = self._conditioner_output(params, x_a, context)
+        z_b, log_det = affine_normalise(x_b, h, self.scale_kind, self.clamp)
+        return jnp.concatenate([x_a, z_b], axis=-1), log_det
+
+    def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
+        z, context = self._check("forward", z, context)
+        z_a, z_b = z[..., : self.split], z[..., self.split :]
+        h = self._conditioner_output(params, z_a, context)
+        x_b, log_det = affine_generate(z_b, h, self.scale_kind, self.clamp)
+        return jnp.concatenate([z_a, x_b], axis=-1), log_det

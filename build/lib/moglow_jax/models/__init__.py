@@ -1,0 +1,1 @@
+"""Models: MoGlow (autoregressive), the fixed-length convolutional Glow, and baselines."""

@@ -1,0 +1,341 @@
+"""The paper's fixed-length model: a multi-scale convolutional Glow over a whole window of poses,
+conditioned on the window's control sequence.
+
+Input: poses ``x`` ``(batch, T, D)`` and controls ``c`` ``(batch, T, C)``; ``T`` a multiple of ``2^(L-1)``.
+Architecture (normalising direction), for blocks ``l = 0 .. L-1``:
+
+* ``K`` steps of actnorm, an invertible 1x1 convolution (the LU linear map at every frame) and an affine
+  coupling whose network is a temporal convolution: frame ``t`` sees the pass-through half and the
+  controls at frames ``t-1, t, t+1`` (one width-3 convolution, then two width-1 layers, the last
+  zero-initialised; same-padding with zeros; scale ``sigmoid(raw + 2) + 1e-6``);
+* between blocks: a **split** factors ``D_l // 2`` channels out to a Gaussian prior whose mean and
+  log-scale come from a zero-initialised width-3 convolution of the remaining channels and the controls
+  (Glow's learned prior), then a **squeeze** folds two consecutive frames into the channels
+  (``(T, D) -> (T/2, 2D)``; the controls are folded the same way);
+* after the last block the remaining channels have a prior conditioned on the (squeezed) controls.
+
+``log p(x | c) = sum of the priors' log-densities + sum of the log-determinants`` (exact).
+:func:`encode` maps ``x`` to standardised latents ``eps`` (each factored-out part divided by its prior's
+scale after subtracting its mean), a bijection whose log-determinant includes the priors' scales, so
+``log p(x | c) = log N(eps; 0, I) + log_det``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from ..flows.actnorm import ActNorm
+from ..flows.coupling import affine_generate, affine_normalise
+from ..flows.distrax_interop import standard_normal_log_prob
+from ..flows.linear import LULinear
+
+Array = jax.Array
+
+
+@dataclass(frozen=True)
+class FixedGlowConfig:
+    pose_dim: int = 63
+    control_dim: int = 3
+    num_levels: int = 4
+    num_steps: int = 32
+    hidden: int = 512
+    window: int = 64  # frames per window (20 fps)
+
+    def __post_init__(self):
+        if self.num_levels < 1 or self.num_steps < 1 or self.hidden < 1:
+            raise ValueError("FixedGlowConfig: num_levels, num_steps and hidden must be >= 1")
+        if self.pose_dim < 2:
+            raise ValueError("FixedGlowConfig: pose_dim must be >= 2")
+
+    @property
+    def frame_multiple(self) -> int:
+        return 2 ** (self.num_levels - 1)
+
+    def level_dims(self) -> list[tuple[int, int, int]]:
+        """``(channels, control channels, factored-out channels)`` of each block."""
+        out, d, c = [], self.pose_dim, self.control_dim
+        for level in range(self.num_levels):
+            split = d // 2 if level < self.num_levels - 1 else 0
+            out.append((d, c, split))
+            d, c = 2 * (d - split), 2 * c
+        return out
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS = {
+    "paper": FixedGlowConfig(),
+    "small": FixedGlowConfig(num_levels=4, num_steps=4, hidden=128),
+    "tiny": FixedGlowConfig(num_levels=2, num_steps=2, hidden=16, window=32),
+}
+
+
+def check_window(cfg: FixedGlowConfig, poses, controls) -> tuple[Array, Array]:
+    poses, controls = jnp.asarray(poses), jnp.asarray(controls)
+    for name, a, d in (("poses", poses, cfg.pose_dim), ("controls", controls, cfg.control_dim)):
+        if not jnp.issubdtype(a.dtype, jnp.floating):
+            raise ValueError(f"FixedGlow: {name} must be floating point, got dtype {a.dtype}")
+        if a.ndim != 3 or a.shape[-1] != d:
+            raise ValueError(f"FixedGlow: {name} must have shape (batch, frames, {d}), got {a.shape}")
+    if poses.shape[:2] != controls.shape[:2]:
+        raise ValueError(f"FixedGlow: poses {poses.shape} and controls {controls.shape} must share (batch, frames)")
+    t = poses.shape[1]
+    if t % cfg.frame_multiple:
+        raise ValueError(
+            f"FixedGlow: the window length {t} must be a multiple of 2^(num_levels-1) = {cfg.frame_multiple} "
+            f"(num_levels={cfg.num_levels})"
+        )
+    return poses, controls
+
+
+# --------------------------------------------------------------------------------- building blocks
+
+
+def squeeze(x: Array) -> Array:
+    """``(B, T, D) -> (B, T/2, 2D)``: frames ``2i`` and ``2i+1`` side by side."""
+    b, t, d = x.shape
+    return x.reshape(b, t // 2, 2 * d)
+
+
+def unsqueeze(x: Array) -> Array:
+    b, t, d = x.shape
+    return x.reshape(b, 2 * t, d // 2)
+
+
+def temporal_features(x: Array) -> Array:
+    """Frames ``t-1, t, t+1`` side by side (zeros beyond the ends): ``(B, T, 3D)``."""
+    pad = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
+    return jnp.concatenate([pad[:, :-2], pad[:, 1:-1], pad[:, 2:]], axis=-1)
+
+
+def _init_net(key, in_dim: int, hidden: int, out_dim: int, dtype):
+    k1, k2 = jax.random.split(key)
+    glorot = lambda k, shape: jax.random.normal(k, shape, dtype) * jnp.sqrt(2.0 / (shape[0] + shape[1]))
+    return {
+        "w1": glorot(k1, (3 * in_dim, hidden)), "b1": jnp.zeros((hidden,), dtype),
+        "w2": glorot(k2, (hidden, hidden)), "b2": jnp.zeros((hidden,), dtype),
+        "w3": jnp.zeros((hidden, out_dim), dtype), "b3": jnp.zeros((out_dim,), dtype),
+    }
+
+
+def _net(p, x: Array) -> Array:
+    """Width-3 convolution, ReLU, width-1, ReLU, width-1 (zero-initialised)."""
+    h = jax.nn.relu(temporal_features(x) @ p["w1"] + p["b1"])
+    h = jax.nn.relu(h @ p["w2"] + p["b2"])
+    return h @ p["w3"] + p["b3"]
+
+
+def _prior_init(key, in_dim: int, out_dim: int, dtype):
+    return {"w": jnp.zeros((3 * in_dim, 2 * out_dim), dtype), "b": jnp.zeros((2 * out_dim,), dtype)}
+
+
+def _prior(p, h: Array) -> tuple[Array, Array]:
+    out = temporal_features(h) @ p["w"] + p["b"]
+    return out[..., 0::2], out[..., 1::2]  # mean, log-scale
+
+
+# ------------------------------------------------------------------------------------------- model
+
+
+def init(cfg: FixedGlowConfig, key: Array, poses, controls, dtype=jnp.float32):
+    """Parameters; every actnorm initialised from this batch (data-dependent, in the normalising order)."""
+    x, c = check_window(cfg, poses, controls)
+    x, c = x.astype(dtype), c.astype(dtype)
+    params = []
+    keys = jax.random.split(key, cfg.num_levels)
+    for level, (d, cd, split) in enumerate(cfg.level_dims()):
+        actnorm, linear = ActNorm(d), LULinear(d)
+        half = d // 2
+
+        def body(x, k, d=d, cd=cd, half=half, actnorm=actnorm, linear=linear):
+            k1, k2 = jax.random.split(k)
+            an = actnorm.init(None, x)
+            x, _ = actnorm.inverse(an, x)
+            lu = linear.init(k1, x)
+            x, _ = linear.inverse(lu, x)
+            net = _init_net(k2, half + cd, cfg.hidden, 2 * (d - half), dtype)
+            x_b, _ = affine_normalise(x[..., half:], jnp.zeros(x.shape[:-1] + (2 * (d - half),), dtype), "sigmoid")
+            return jnp.concatenate([x[..., :half], x_b], axis=-1), {"actnorm": an, "linear": lu, "net": net}
+
+        k_steps, k_prior = jax.random.split(keys[level])
+        x, steps = lax.scan(body, x, jax.random.split(k_steps, cfg.num_steps))
+        level_params = {"steps": steps}
+        if split:
+            level_params["prior"] = _prior_init(k_prior, d - split + cd, split, dtype)
+            x = squeeze(x[..., split:])
+            c = squeeze(c)
+        else:
+            level_params["prior"] = _prior_init(k_prior, cd, d, dtype)
+        params.append(level_params)
+    return params
+
+
+def _steps_normalise(d: int, steps, x, c):
+    actnorm, linear, half = ActNorm(d), LULinear(d), d // 2
+
+    def body(carry, p):
+        x, ld = carry
+        x, l1 = actnorm.inverse(p["actnorm"], x)
+        x, l2 = linear.inverse(p["linear"], x)
+        h = _net(p["net"], jnp.concatenate([x[..., :half], c], axis=-1))
+        x_b, l3 = affine_normalise(x[..., half:], h, "sigmoid")
+        return (jnp.concatenate([x[..., :half], x_b], axis=-1), ld + l1 + l2 + l3), None
+
+    (x, ld), _ = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), steps)
+    return x, jnp.sum(ld, axis=-1)
+
+
+def _steps_generate(d: int, steps, z, c):
+    actnorm, linear, half = ActNorm(d), LULinear(d), d // 2
+
+    def body(z, p):
+        h = _net(p["net"], jnp.concatenate([z[..., :half], c], axis=-1))
+        x_b, _ = affine_generate(z[..., half:], h, "sigmoid")
+        x, _ = linear.forward(p["linear"], jnp.concatenate([z[..., :half], x_b], axis=-1))
+        x, _ = actnorm.forward(p["actnorm"], x)
+        return x, None
+
+    x, _ = lax.scan(body, z, steps, reverse=True)
+    return x
+
+
+def encode(cfg: FixedGlowConfig, params, poses, controls) -> tuple[list[Array], Array]:
+    """Standardised latents (one array per factored-out part, then the top) and ``log_det`` ``(batch,)``."""
+    x, c = check_window(cfg, poses, controls)
+    eps, log_det = [], jnp.zeros(x.shape[0], x.dtype)
+    for level, (d, cd, split) in enumerate(cfg.level_dims()):
+        x, ld = _steps_normalise(d, params[level]["steps"], x, c)
+        log_det = log_det + ld
+        if split:
+            z_out, h = x[..., :split], x[..., split:]
+            mean, logs = _prior(params[level]["prior"], jnp.concatenate([h, c], axis=-1))
+            x, c = squeeze(h), squeeze(c)
+        else:
+            z_out = x
+            mean, logs = _prior(params[level]["prior"], c)
+        eps.append((z_out - mean) * jnp.exp(-logs))
+        log_det = log_det - jnp.sum(logs, axis=(-2, -1))
+    return eps, log_det
+
+
+def decode(cfg: FixedGlowConfig, params, eps: list[Array], controls) -> Array:
+    """The inverse of :func:`encode`: poses ``(batch, T, D)`` from standardised latents."""
+    controls = jnp.asarray(controls)
+    cs = [controls]
+    for _ in range(cfg.num_levels - 1):
+        cs.append(squeeze(cs[-1]))
+    x = None
+    for level in range(cfg.num_levels - 1, -1, -1):
+        d, cd, split = cfg.level_dims()[level]
+        c = cs[level]
+        if split:
+            h = unsqueeze(x)
+            mean, logs = _prior(params[level]["prior"], jnp.concatenate([h, c], axis=-1))
+            x = jnp.concatenate([eps[level] * jnp.exp(logs) + mean, h], axis=-1)
+        else:
+            mean, logs = _prior(params[level]["prior"], c)
+            x = eps[level] * jnp.exp(logs) + mean
+        x = _steps_generate(d, params[level]["steps"], x, c)
+    return x
+
+
+def log_likelihood(cfg: FixedGlowConfig, params, poses, controls) -> Array:
+    """``log p(x | c)`` of each window in nats, ``(batch,)``."""
+    eps, log_det = encode(cfg, params, poses, controls)
+    return sum(jnp.sum(standard_normal_log_prob(e), axis=-1) for e in eps) + log_det
+
+
+def nll(cfg: FixedGlowConfig, params, poses, controls) -> Array:
+    """Mean negative log-likelihood in nats per dimension (per frame and pose channel)."""
+    t = jnp.shape(poses)[1]
+    return -jnp.mean(log_likelihood(cfg, params, poses, controls)) / (t * cfg.pose_dim)
+
+
+def latent_shapes(cfg: FixedGlowConfig, batch: int, frames: int) -> list[tuple[int, ...]]:
+    out, t = [], frames
+    for d, cd, split in cfg.level_dims():
+        out.append((batch, t, split if split else d))
+        t //= 2
+    return out
+
+
+def sample(cfg: FixedGlowConfig, params, key, controls, temperature: float = 1.0) -> Array:
+    """A whole window ``(batch, T, D)`` given its controls ``(batch, T, C)``; temperature scales every prior's
+    standard deviation (0 gives each prior's mean exactly)."""
+    if isinstance(temperature, (int, float)) and not (math.isfinite(temperature) and temperature >= 0):
+        raise ValueError(f"FixedGlow: temperature must be a finite number >= 0, got {temperature}")
+    controls = jnp.asarray(controls)
+    b, t = controls.shape[:2]
+    check_window(cfg, jnp.zeros((b, t, cfg.pose_dim), controls.dtype), controls)
+    keys = jax.random.split(key, cfg.num_levels)
+    eps = [temperature * jax.random.normal(k, s, controls.dtype) for k, s in zip(keys, latent_shapes(cfg, b, t))]
+    return decode(cfg, params, eps, controls)
+
+
+# One compiled sampler per configuration and shape (a fresh jit per call would retrace and recompile every call).
+_sample_compiled = jax.jit(sample, static_argnums=0)
+
+
+def sample_long(cfg: FixedGlowConfig, params, key, controls, temperature: float = 1.0, overlap: int = 8) -> Array:
+    """Motion of any length from consecutive windows ``(batch, F, D)``.
+
+    Windows of ``cfg.window`` frames start every ``window - overlap`` frames, each sampled independently
+    from its own controls; over the ``overlap`` frames where two windows meet the poses are cross-faded
+    linearly. The model never sees the previous window, so the gait phase may jump at a seam: the
+    cross-fade hides the pose discontinuity but can blur a step there (see the locomotion experiment).
+    """
+    controls = jnp.asarray(controls)
+    b, f, _ = controls.shape
+    w = cfg.window
+    hop = w - overlap
+    if not 0 <= overlap < w:
+        raise ValueError(f"overlap must be in [0, window={w}), got {overlap}")
+    n = max(1, math.ceil((f - overlap) / hop))
+    padded = jnp.concatenate([controls, jnp.repeat(controls[:, -1:], n * hop + overlap - f, axis=1)], axis=1)
+    starts = [i * hop for i in range(n)]
+    windows = jnp.stack([padded[:, s : s + w] for s in starts], axis=1).reshape(b * n, w, -1)
+    if not (math.isfinite(temperature) and temperature >= 0):
+        raise ValueError(f"FixedGlow: temperature must be a finite number >= 0, got {temperature}")
+    poses = _sample_compiled(cfg, params, key, windows, jnp.asarray(temperature, windows.dtype)).reshape(b, n, w, -1)
+    out = jnp.zeros((b, n * hop + overlap, cfg.pose_dim), poses.dtype)
+    weight = jnp.zeros((n * hop + overlap,), poses.dtype)
+    ramp = jnp.ones(w, poses.dtype)
+    if overlap:
+        fade = (jnp.arange(overlap, dtype=poses.dtype) + 1) / (overlap + 1)
+        ramp = ramp.at[:overlap].set(fade).at[w - overlap :].set(fade[::-1])
+    for i, s in enumerate(starts):
+        r = ramp
+        if i == 0 and overlap:
+            r = r.at[:overlap].set(1.0)
+        if i == n - 1 and overlap:
+            r = r.at[w - overlap :].set(1.0)
+        out = out.at[:, s : s + w].add(poses[:, i] * r[None, :, None])
+        weight = weight.at[s : s + w].add(r)
+    return (out / weight[None, :, None])[:, :f]
+
+
+def _register():
+    from . import registry
+
+    registry.register(
+        "fixed",
+        lambda: registry.ModelSpec(
+            name="fixed",
+            config_class=FixedGlowConfig,
+            presets=PRESETS,
+            context_frames=lambda cfg: 0,
+            init=lambda cfg, key, b: init(cfg, key, b["poses"], b["controls"]),
+            loss=lambda cfg, p, b, noise: nll(cfg, p, b["poses"], b["controls"]),
+            eval_nll=lambda cfg, p, b: nll(cfg, p, b["poses"], b["controls"]),
+            frame_multiple=lambda cfg: cfg.frame_multiple,
+        ),
+    )
+
+
+_register()

@@ -1,0 +1,210 @@
+"""Recurrent and feed-forward conditioner networks for MoGlow's couplings, as plain parameter pytrees.
+
+Conventions follow PyTorch so that reference weights load one to one (weights stored transposed,
+``x @ w_ih`` instead of ``w_ih @ x``):
+
+* LSTM gates in the order ``i, f, g, o``; ``c' = σ(f) c + σ(i) tanh(g)``, ``h' = σ(o) tanh(c')``.
+  ``two_biases=True`` keeps PyTorch's ``b_ih`` and ``b_hh``; ``False`` keeps one bias per layer.
+* GRU gates ``r, z, n``; ``n = tanh(x W_in + b_in + r (h W_hn + b_hn))``, ``h' = (1 - z) n + z h``
+  (always two biases: ``b_hn`` sits inside the reset gate).
+* ``ff``: two ReLU hidden layers, no recurrence.
+
+The first layer's input projection ``x @ w_ih + b`` is computed by the caller for all frames at once
+(and split into the pass-through part and the shared conditioning part); only ``h @ w_hh`` runs
+inside the time loop. State: ``h`` and ``c`` arrays of shape ``(layers, batch, hidden)`` (``c`` unused
+by the GRU and the feed-forward network, kept so that every kind has the same carry).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+Kind = Literal["lstm", "gru", "ff"]
+GATES = {"lstm": 4, "gru": 3, "ff": 1}
+
+
+def init_network(key, kind: Kind, in_dim: int, hidden: int, layers: int, two_biases: bool = True, dtype=jnp.float32):
+    """Parameters of the hidden layers (PyTorch's uniform(-1/sqrt(H), 1/sqrt(H)) init)."""
+    bound = 1.0 / jnp.sqrt(hidden)
+    g = GATES[kind]
+    out = []
+    n_layers = 2 if kind == "ff" else layers
+    for layer, k in enumerate(jax.random.split(key, n_layers)):
+        d = in_dim if layer == 0 else hidden
+        k1, k2, k3, k4 = jax.random.split(k, 4)
+        u = lambda kk, shape: jax.random.uniform(kk, shape, dtype, -bound, bound)
+        p = {"w_ih": u(k1, (d, g * hidden)), "b_ih": u(k3, (g * hidden,))}
+        if kind != "ff":
+            p["w_hh"] = u(k2, (hidden, g * hidden))
+            if two_biases or kind == "gru":
+                p["b_hh"] = u(k4, (g * hidden,))
+        out.append(p)
+    return out
+
+
+def zero_state(kind: Kind, layers: int, batch: int, hidden: int, dtype=jnp.float32):
+    n = 1 if kind == "ff" else layers
+    z = jnp.zeros((n, batch, hidden), dtype)
+    return z, z
+
+
+def _gate_scale(hidden: int, per_gate, dtype):
+    """A constant ``(len(per_gate) * hidden,)`` vector repeating each gate's factor over its block."""
+    return jnp.repeat(jnp.asarray(per_gate, dtype), hidden, total_repeat_length=len(per_gate) * hidden)
+
+
+def _cell(kind: Kind, p, gx, h, c):
+    """One time step given the precomputed input projection ``gx`` (bias ``b_ih`` included)."""
+    if kind not in ("lstm", "gru"):
+        raise ValueError(kind)
+    return cell_from_gates(kind, gx, h @ p["w_hh"] + p.get("b_hh", 0.0), h, c)
+
+
+def cell_from_gates(kind: Kind, gx, gh, h, c):
+    """One time step from both projections: ``gx = x @ w_ih + b_ih`` and ``gh = h @ w_hh + b_hh``."""
+    if kind == "lstm":
+        gates = gx + gh
+        # sigmoid(v) = (1 + tanh(v / 2)) / 2: one tanh over all four gates is about 5x cheaper on the CPU
+        # than three logistic calls and a tanh (XLA's logistic is slow there), and the same function.
+        hidden = gates.shape[-1] // 4
+        a = jnp.tanh(gates * _gate_scale(hidden, (0.5, 0.5, 1.0, 0.5), gates.dtype))
+        i, f, g, o = jnp.split(a, 4, axis=-1)
+        c = 0.5 * (1.0 + f) * c + 0.5 * (1.0 + i) * g
+        return 0.5 * (1.0 + o) * jnp.tanh(c), c
+    if kind == "gru":
+        xr, xz, xn = jnp.split(gx, 3, axis=-1)
+        hr, hz, hn = jnp.split(gh, 3, axis=-1)
+        rz = 0.5 * (1.0 + jnp.tanh(0.5 * (jnp.concatenate([xr, xz], -1) + jnp.concatenate([hr, hz], -1))))
+        r, z = jnp.split(rz, 2, axis=-1)
+        n = jnp.tanh(xn + r * hn)
+        return (1.0 - z) * n + z * h, c
+    raise ValueError(kind)
+
+
+def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True):
+    """Hidden layers over a whole sequence, states starting at zero.
+
+    ``first_projection``: ``(batch, T, G*H)`` (already ``x @ w_ih + b_ih`` for layer 0). Returns the top
+    layer's outputs ``(batch, T, H)``. Each recurrent layer is one ``lax.scan`` over time whose body is
+    only ``h @ w_hh`` and the gates; the next layer's input projection is one matrix product over all frames.
+
+    ``fused_backward`` (LSTM only): reverse-mode derivatives come from :func:`lstm_layer`'s hand-written
+    backward pass (the same derivatives as autodiff to float rounding; a test pins it), which leaves the
+    weight gradient ``sum_t h_{t-1}^T dgates_t`` to one matrix product after the loop instead of
+    accumulating it in every iteration. It has no forward-mode rule (``jax.jvp``/``jacfwd``): pass False
+    for those.
+    """
+    if kind == "ff":
+        h = jax.nn.relu(first_projection)
+        p = layers_params[1]
+        return jax.nn.relu(h @ p["w_ih"] + p["b_ih"])
+    gx = first_projection
+    hidden = layers_params[0]["w_hh"].shape[0]
+    batch = gx.shape[0]
+    for layer, p in enumerate(layers_params):
+        if layer > 0:
+            gx = h_seq @ p["w_ih"] + p["b_ih"]
+        if kind == "lstm" and fused_backward:
+            h_seq = jnp.swapaxes(lstm_layer(p["w_hh"], jnp.swapaxes(gx + p.get("b_hh", 0.0), 0, 1)), 0, 1)
+            continue
+        h0 = jnp.zeros((batch, hidden), gx.dtype)
+
+        def body(carry, g_t, p=p):
+            h, c = _cell(kind, p, g_t, *carry)
+            return (h, c), h
+
+        _, h_seq = lax.scan(body, (h0, h0), jnp.swapaxes(gx, 0, 1))
+        h_seq = jnp.swapaxes(h_seq, 0, 1)
+    return h_seq
+
+
+_LSTM_SCALE = (0.5, 0.5, 1.0, 0.5)  # tanh(scale * v) gives sigmoid (as 2s - 1) for i, f, o and tanh for g
+
+
+def _lstm_forward_scan(w_hh, gates_in):
+    hidden = w_hh.shape[0]
+    scale = _gate_scale(hidden, _LSTM_SCALE, gates_in.dtype)
+    zero = jnp.zeros(gates_in.shape[1:2] + (hidden,), gates_in.dtype)
+
+    def body(carry, g):
+        h, c = carry
+        a = jnp.tanh((g + h @ w_hh) * scale)
+        ti, tf, tg, to = jnp.split(a, 4, axis=-1)
+        c = 0.5 * (1.0 + tf) * c + 0.5 * (1.0 + ti) * tg
+        h = 0.5 * (1.0 + to) * jnp.tanh(c)
+        return (h, c), (h, c, a)
+
+    _, (hs, cs, acts) = lax.scan(body, (zero, zero), gates_in)
+    return hs, cs, acts
+
+
+@jax.custom_vjp
+def lstm_layer(w_hh, gates_in):
+    """One LSTM layer over time, states starting at zero: ``h_t`` for ``t = 0 .. T-1``, ``(T, batch, H)``.
+
+    ``gates_in``: ``(T, batch, 4H)``, time-major, every bias already added (``x_t @ w_ih + b_ih + b_hh``);
+    gates ``i, f, g, o`` as in PyTorch, ``gates_t = gates_in_t + h_{t-1} @ w_hh``.
+    """
+    return _lstm_forward_scan(w_hh, gates_in)[0]
+
+
+def _lstm_layer_fwd(w_hh, gates_in):
+    hs, cs, acts = _lstm_forward_scan(w_hh, gates_in)
+    return hs, (w_hh, hs, cs, acts)
+
+
+def _lstm_layer_bwd(residuals, d_hs):
+    w_hh, hs, cs, acts = residuals
+    zero = jnp.zeros_like(hs[:1])
+    c_prev = jnp.concatenate([zero, cs[:-1]], axis=0)
+    h_prev = jnp.concatenate([zero, hs[:-1]], axis=0)
+    # Everything that does not depend on the incoming derivatives is computed for all frames at once,
+    # outside the loop, so the loop body is two multiply-adds, one product with w_hh^T and the carry.
+    # With s = (1 + t) / 2 for t = tanh(v / 2): ds/dv = (1 - t^2) / 4.
+    ti, tf, tg, to = jnp.split(acts, 4, axis=-1)
+    tc = jnp.tanh(cs)
+    gate_factor = jnp.concatenate(  # d gate pre-activation = gate_factor * [dc, dc, dc, dh]
+        [tg * 0.25 * (1.0 - ti * ti), c_prev * 0.25 * (1.0 - tf * tf), 0.5 * (1.0 + ti) * (1.0 - tg * tg),
+         tc * 0.25 * (1.0 - to * to)],
+        axis=-1,
+    )
+    dc_from_dh = 0.5 * (1.0 + to) * (1.0 - tc * tc)  # dc_t = dh_t * this + (dc_{t+1} * f_{t+1})
+    forget = 0.5 * (1.0 + tf)
+    w_t = w_hh.T
+
+    def body(carry, xs):
+        dh_next, dc_next = carry  # d loss / d h_t and d c_t through frame t + 1
+        dh_out, factor, dc_dh, f = xs
+        dh = dh_out + dh_next
+        dc = dh * dc_dh + dc_next
+        d_pre = factor * jnp.concatenate([dc, dc, dc, dh], axis=-1)
+        return (d_pre @ w_t, dc * f), d_pre
+
+    init = (jnp.zeros_like(hs[0]), jnp.zeros_like(hs[0]))
+    _, d_gates = lax.scan(body, init, (d_hs, gate_factor, dc_from_dh, forget), reverse=True)
+    d_w = jnp.einsum("tbh,tbg->hg", h_prev, d_gates)  # one product for all frames
+    return d_w, d_gates
+
+
+lstm_layer.defvjp(_lstm_layer_fwd, _lstm_layer_bwd)
+
+
+def run_step(kind: Kind, layers_params, first_projection, state):
+    """One frame: ``first_projection`` ``(batch, G*H)``; state ``(h, c)`` each ``(layers, batch, H)``."""
+    if kind == "ff":
+        return run_sequence(kind, layers_params, first_projection), state
+    hs, cs = state
+    new_h, new_c = [], []
+    gx = first_projection
+    for layer, p in enumerate(layers_params):
+        if layer > 0:
+            gx = x @ p["w_ih"] + p["b_ih"]
+        h, c = _cell(kind, p, gx, hs[layer], cs[layer])
+        new_h.append(h)
+        new_c.append(c)
+        x = h
+    return x, (jnp.stack(new_h), jnp.stack(new_c))

@@ -1,0 +1,1 @@
+"""Synthesis: control paths, generation from a trained run, and rendering."""

@@ -1,0 +1,74 @@
+"""Generate motion from a trained run along a control path, and write it out (npz, GIF/MP4, PNG).
+
+Initial state: the first ``tau`` frames are the mean pose (zeros in normalised units) standing at the
+path's start, with the path's first controls; the recurrent state starts at zero.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..data.dataset import STYLES
+from ..data.features import place_poses, parent_indices
+from ..models import moglow
+from . import paths, render
+
+POSE_JOINTS = (
+    "Hips", "Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L",
+    "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L",
+    "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R",
+)
+
+
+def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int, style: str | None = None) -> np.ndarray:
+    """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units).
+
+    Frames ``0 .. tau-1`` are the initial state; the model generates the rest.
+    """
+    m = cfg.model
+    f = controls_world.shape[0]
+    n = f - m.tau - m.lookahead
+    if n < 1:
+        raise ValueError(f"need more than tau + lookahead = {m.tau + m.lookahead} frames of controls, got {f}")
+    c = np.broadcast_to(normaliser.controls(controls_world).astype(np.float32), (num_samples, f, 3))
+    x0 = jnp.zeros((num_samples, m.tau, m.pose_dim), jnp.float32)
+    g = None
+    if m.global_dim:
+        g = np.zeros((num_samples, m.global_dim), np.float32)
+        g[:, STYLES.index(style or "normal")] = 1.0
+    sampler = moglow.make_sampler(m, n)
+    z = np.asarray(sampler(params, jax.random.PRNGKey(seed), jnp.asarray(c), x0, temperature, g))
+    x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
+    poses = normaliser.unposes(x.astype(np.float64))
+    poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]  # known constants, not jitter
+    return poses.reshape(num_samples, f, -1, 3)
+
+
+def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
+             num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
+             render_frames: int = 300, style: str | None = None) -> dict:
+    from ..training.trainer import load_params
+
+    cfg, params, normaliser = load_params(run_dir)
+    if cfg.model_type != "moglow":
+        raise ValueError(f"sampling along a path needs a moglow run; {run_dir} holds {cfg.model_type!r}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    total = num_frames + cfg.model.tau + cfg.model.lookahead
+    root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file)
+    poses = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
+    world = np.stack([place_poses(p, root) for p in poses])
+    np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,
+             fps=cfg.fps, joints=np.array(POSE_JOINTS[: poses.shape[2]]), temperature=temperature, seed=seed)
+    parents = parent_indices(POSE_JOINTS[: poses.shape[2]])
+    files = render.render_animation(world[0], parents, root[:, :2], out_dir / "sample", cfg.fps, max_frames=render_frames)
+    files.append(render.render_still(world[0], parents, root[:, :2], out_dir / "sample.png"))
+    summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
+               "samples": num_samples, "path": csv_file or path, "temperature": temperature}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,110 @@
+"""Control paths: where the character should go, turned into MoGlow's per-frame controls.
+
+Path-to-control function (:func:`path_to_root`): a path is a polyline of ground points ``(x, z)`` in metres
+and a speed profile in m/s. The root advances along the path by ``speed(t) / fps`` metres per frame
+(arc length, linear interpolation between points); its heading is the direction of travel
+(``theta = atan2(dx, dz)``, the convention of :mod:`moglow_jax.data.features`), kept from the last moving
+frame while the speed is zero. The controls are then :func:`~moglow_jax.data.features.controls_from_root`
+of that root trajectory, so a path reproduces exactly under integration.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from ..data.features import controls_from_root
+
+
+def _resample_polyline(points: np.ndarray, distances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    d = np.clip(distances, 0.0, cum[-1])
+    x = np.interp(d, cum, points[:, 0])
+    z = np.interp(d, cum, points[:, 1])
+    return np.stack([x, z], axis=-1), cum[-1]
+
+
+def path_to_root(points: np.ndarray, speeds: np.ndarray, fps: float, closed: bool = False) -> np.ndarray:
+    """Root trajectory ``(F, 3)`` (x, z, theta) along ``points (P, 2)`` with per-frame ``speeds (F,)``.
+
+    A closed path is traversed repeatedly; an open one stops at its end.
+    """
+    points = np.asarray(points, float)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        raise ValueError(f"a path needs at least 2 points of shape (P, 2), got {points.shape}")
+    if closed:
+        points = np.concatenate([points, points[:1]])
+    speeds = np.asarray(speeds, float)
+    if np.any(speeds < 0) or not np.all(np.isfinite(speeds)):
+        raise ValueError("speeds must be finite and >= 0")
+    dist = np.concatenate([[0.0], np.cumsum(speeds[1:] / fps)])
+    length = np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1))
+    if closed:
+        dist = np.mod(dist, length)
+    xz, _ = _resample_polyline(points, dist)
+    # Heading from the direction of travel (one sample ahead), held while standing still.
+    ahead, _ = _resample_polyline(points, np.mod(dist + 0.05, length) if closed else dist + 0.05)
+    d = ahead - xz
+    theta = np.zeros(len(xz))
+    last = np.arctan2(points[1, 0] - points[0, 0], points[1, 1] - points[0, 1])
+    for i in range(len(xz)):
+        if np.hypot(*d[i]) > 1e-9 and (speeds[i] > 0 or i == 0):
+            last = np.arctan2(d[i, 0], d[i, 1])
+        theta[i] = last
+    theta = np.unwrap(theta)
+    return np.stack([xz[:, 0], xz[:, 1], theta], axis=-1)
+
+
+def straight(num_frames: int, fps: float, speed: float = 1.2) -> np.ndarray:
+    return path_to_root(np.array([[0.0, 0.0], [0.0, 1e6]]), np.full(num_frames, speed), fps)
+
+
+def circle(num_frames: int, fps: float, speed: float = 1.2, radius: float = 3.0) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, 721)[:-1]
+    pts = np.stack([radius * (1 - np.cos(a)), radius * np.sin(a)], axis=-1)  # starts at origin heading +z, turns right
+    return path_to_root(pts, np.full(num_frames, speed), fps, closed=True)
+
+
+def figure_eight(num_frames: int, fps: float, speed: float = 1.2, radius: float = 3.0) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, 1441)[:-1]
+    pts = np.stack([radius * np.sin(2 * a) / 2 * 2, radius * np.sin(a)], axis=-1)
+    pts = pts - pts[0]
+    return path_to_root(pts, np.full(num_frames, speed), fps, closed=True)
+
+
+def stop_and_go(num_frames: int, fps: float, speed: float = 1.2, period_s: float = 6.0) -> np.ndarray:
+    """Straight line; walk for half a period, stand for a quarter, with smooth ramps."""
+    t = np.arange(num_frames) / fps
+    phase = np.mod(t, period_s) / period_s
+    profile = np.clip(np.minimum(phase, 0.75 - phase) * 8.0, 0.0, 1.0)  # ramp up, hold, ramp down, stand
+    return path_to_root(np.array([[0.0, 0.0], [0.0, 1e6]]), speed * profile, fps)
+
+
+def from_csv(path, num_frames: int, fps: float, speed: float = 1.2) -> np.ndarray:
+    """Waypoints from a CSV file with columns ``x,z`` in metres (a header row is allowed)."""
+    rows = []
+    with open(path, newline="") as f:
+        for line_no, row in enumerate(csv.reader(f), 1):
+            if not row or row[0].strip().lower() in ("x", "#"):
+                continue
+            try:
+                rows.append([float(row[0]), float(row[1])])
+            except (ValueError, IndexError):
+                raise ValueError(f"{path}:{line_no}: expected two numbers 'x,z' in metres, got {row}") from None
+    return path_to_root(np.array(rows), np.full(num_frames, speed), fps)
+
+
+BUILT_IN = {"straight": straight, "circle": circle, "figure-eight": figure_eight, "stop-and-go": stop_and_go}
+
+
+def make_path(name: str, num_frames: int, fps: float, speed: float = 1.2, csv_file: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(root (F, 3), controls (F, 3))`` for a built-in path or a CSV of waypoints."""
+    if csv_file:
+        root = from_csv(csv_file, num_frames, fps, speed)
+    elif name in BUILT_IN:
+        root = BUILT_IN[name](num_frames, fps, speed)
+    else:
+        raise ValueError(f"unknown path {name!r}; choose from {sorted(BUILT_IN)} or give a CSV of waypoints")
+    return root, controls_from_root(root)

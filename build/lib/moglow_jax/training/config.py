@@ -1,0 +1,124 @@
+"""Run configuration: a model preset plus training settings, overridable with ``key=value`` strings."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from ..models import moglow
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (the model's own settings are in ``model``; see :class:`MoGlowConfig`)."""
+
+    model_type: str = "moglow"  # moglow, fixed (fixed-length Glow), lstm_mse, lstm_gauss (baselines)
+    preset: str = "small"
+    steps: int = 4000
+    batch_size: int = 32
+    window_frames: int = 70  # predicted frames per training window (tau more frames precede them)
+    peak_lr: float = 1e-3
+    warmup: int = 1000
+    floor_lr: float = 1e-4
+    clip_value: float = 5.0
+    clip_norm: float = 100.0
+    seed: int = 0
+    fps: float = 20.0
+    heading_smoothing_s: float = 0.25
+    mirror: bool = True
+    reverse: bool = True
+    condition_on_style: bool = False
+    max_clips: int = 0  # 0: all clips of the split (a smaller number for quick runs and tests)
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+    val_every: int = 500
+    val_windows: int = 256
+    log_every: int = 10
+    model: Any = field(default_factory=lambda: moglow.preset("small"))
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "model"}
+        d["model"] = dataclasses.asdict(self.model)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        model_cls = model_config_class(d.get("model_type", "moglow"))
+        d["model"] = model_cls(**d.get("model", {}))
+        return cls(**d)
+
+    def save(self, path) -> None:
+        with open(path, "w") as f:
+            json.dump(self.to_dict(), f, indent=2)
+
+
+TRAIN_PRESETS = {
+    # The paper's recipe (for a GPU): batch 100, 80k steps, Noam peak 1e-3 after 1000 warm-up steps.
+    "paper": dict(steps=80_000, batch_size=100, window_frames=70, peak_lr=1e-3, warmup=1000, floor_lr=1e-4,
+                  checkpoint_every=2000, val_every=2000),
+    # About an hour for MoGlow on a 2-core CPU (~1.3 steps/s); the baselines are 3-4x faster.
+    "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
+    # A few minutes: the demo and the tests.
+    "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
+                 checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
+}
+
+
+def model_config_class(model_type: str):
+    from ..models import registry
+
+    return registry.config_class(model_type)
+
+
+def _coerce(value: str, current):
+    if isinstance(current, bool):
+        if value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"expected a boolean (true/false), got {value!r}")
+    if isinstance(current, int):
+        return int(value)
+    if isinstance(current, float):
+        return float(value)
+    return value
+
+
+def build_config(preset: str = "small", overrides: list[str] = (), model_type: str | None = None) -> TrainConfig:
+    """``preset`` names both the model and training presets; ``overrides`` are ``key=value`` strings for
+    a training field (``steps=100``) or a model field (``hidden=64`` or ``model.hidden=64``)."""
+    from ..models import registry
+
+    if preset not in TRAIN_PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(TRAIN_PRESETS)}")
+    pairs = []
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        pairs.append((k.strip(), v.strip()))
+    kind = model_type or dict(pairs).get("model_type", "moglow")
+    cfg = TrainConfig(model_type=kind, preset=preset, model=registry.preset(kind, preset), **TRAIN_PRESETS[preset])
+    train_keys = {f.name for f in fields(TrainConfig)} - {"model", "model_type", "preset"}
+    model_keys = {f.name for f in fields(cfg.model)}
+    for k, v in pairs:
+        if k == "model_type":
+            continue
+        key = k[len("model."):] if k.startswith("model.") else k
+        if not k.startswith("model.") and key in train_keys:
+            cfg = replace(cfg, **{key: _coerce(v, getattr(cfg, key))})
+        elif key in model_keys:
+            cfg = replace(cfg, model=replace(cfg.model, **{key: _coerce(v, getattr(cfg.model, key))}))
+        else:
+            raise ValueError(
+                f"unknown setting {k!r}. Training settings: {', '.join(sorted(train_keys))}. "
+                f"Model settings ({kind}): {', '.join(sorted(model_keys))}"
+            )
+    if cfg.condition_on_style and getattr(cfg.model, "global_dim", 0) == 0 and hasattr(cfg.model, "global_dim"):
+        from ..data.dataset import STYLES
+
+        cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
+    return cfg
