@@ -57,6 +57,21 @@ def _gate_scale(hidden: int, per_gate, dtype):
     return jnp.repeat(jnp.asarray(per_gate, dtype), hidden, total_repeat_length=len(per_gate) * hidden)
 
 
+_LSTM_SCALE = (0.5, 0.5, 1.0, 0.5)  # tanh(scale * v) gives sigmoid (as 2s - 1) for i, f, o and tanh for g
+
+
+def _lstm_cell(gates, c):
+    """``(h', c', a)`` from the summed gate pre-activations ``(..., 4H)``; ``a = tanh(scale * gates)``.
+
+    sigmoid(v) = (1 + tanh(v / 2)) / 2: one tanh over all four gates is about 5x cheaper on the CPU than three
+    logistic calls and a tanh (XLA's logistic is slow there), and the same function.
+    """
+    a = jnp.tanh(gates * _gate_scale(gates.shape[-1] // 4, _LSTM_SCALE, gates.dtype))
+    ti, tf, tg, to = jnp.split(a, 4, axis=-1)
+    c = 0.5 * (1.0 + tf) * c + 0.5 * (1.0 + ti) * tg
+    return 0.5 * (1.0 + to) * jnp.tanh(c), c, a
+
+
 def _cell(kind: Kind, p, gx, h, c):
     """One time step given the precomputed input projection ``gx`` (bias ``b_ih`` included)."""
     if kind not in ("lstm", "gru"):
@@ -67,14 +82,8 @@ def _cell(kind: Kind, p, gx, h, c):
 def cell_from_gates(kind: Kind, gx, gh, h, c):
     """One time step from both projections: ``gx = x @ w_ih + b_ih`` and ``gh = h @ w_hh + b_hh``."""
     if kind == "lstm":
-        gates = gx + gh
-        # sigmoid(v) = (1 + tanh(v / 2)) / 2: one tanh over all four gates is about 5x cheaper on the CPU
-        # than three logistic calls and a tanh (XLA's logistic is slow there), and the same function.
-        hidden = gates.shape[-1] // 4
-        a = jnp.tanh(gates * _gate_scale(hidden, (0.5, 0.5, 1.0, 0.5), gates.dtype))
-        i, f, g, o = jnp.split(a, 4, axis=-1)
-        c = 0.5 * (1.0 + f) * c + 0.5 * (1.0 + i) * g
-        return 0.5 * (1.0 + o) * jnp.tanh(c), c
+        h, c, _ = _lstm_cell(gx + gh, c)
+        return h, c
     if kind == "gru":
         xr, xz, xn = jnp.split(gx, 3, axis=-1)
         hr, hz, hn = jnp.split(gh, 3, axis=-1)
@@ -122,20 +131,12 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     return h_seq
 
 
-_LSTM_SCALE = (0.5, 0.5, 1.0, 0.5)  # tanh(scale * v) gives sigmoid (as 2s - 1) for i, f, o and tanh for g
-
-
 def _lstm_forward_scan(w_hh, gates_in):
-    hidden = w_hh.shape[0]
-    scale = _gate_scale(hidden, _LSTM_SCALE, gates_in.dtype)
-    zero = jnp.zeros(gates_in.shape[1:2] + (hidden,), gates_in.dtype)
+    zero = jnp.zeros(gates_in.shape[1:2] + w_hh.shape[:1], gates_in.dtype)
 
     def body(carry, g):
         h, c = carry
-        a = jnp.tanh((g + h @ w_hh) * scale)
-        ti, tf, tg, to = jnp.split(a, 4, axis=-1)
-        c = 0.5 * (1.0 + tf) * c + 0.5 * (1.0 + ti) * tg
-        h = 0.5 * (1.0 + to) * jnp.tanh(c)
+        h, c, a = _lstm_cell(g + h @ w_hh, c)
         return (h, c), (h, c, a)
 
     _, (hs, cs, acts) = lax.scan(body, (zero, zero), gates_in)
