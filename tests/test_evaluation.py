@@ -41,6 +41,13 @@ def test_frechet_distance_and_diversity():
     assert shifted == pytest.approx(5.0, rel=1e-6)
     scaled = M.frechet_distance(a, 2 * a)  # tr(C) + tr(4C) - 2 tr(2C) = tr(C) ~ 3
     assert scaled == pytest.approx(3.0, rel=0.1)
+    # A diverged model's features (inf, NaN, or overflowing) give NaN, not a LAPACK error.
+    for bad in (np.inf, np.nan):
+        b = a.copy()
+        b[7, 1] = bad
+        assert np.isnan(M.frechet_distance(a, b))
+    assert np.isnan(M.frechet_distance(a, a * 1e200))  # finite, but its covariance overflows
+    assert np.isnan(M.frechet_distance(a, a[:1]))
     same = np.repeat(rng.normal(size=(1, 10, 2, 3)), 3, axis=0)
     assert M.diversity(same) < 1e-12
     assert M.diversity(same + rng.normal(size=same.shape)) > 0.5

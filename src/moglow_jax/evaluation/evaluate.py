@@ -104,15 +104,24 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         else:
             row["nll_nats_per_dim"] = row["bits_per_frame"] = None
         row["nll_windows"] = int(len(windows["poses"]))
-        gen_worlds, divs = [], []
+        gen_worlds, divs, nonfinite = [], [], 0
         for i, clip in enumerate(long_clips):
             poses = _generate(cfg, params, normaliser, clip, samples, seed + i, tau)
             worlds = np.stack([place_poses(p, clip.features.root[tau:]) for p in poses])
-            gen_worlds.append(worlds[0])
-            divs.append(M.diversity(worlds))
-        row.update(_motion_metrics(gen_worlds, cfg.fps, toes))
-        row["diversity_m"] = float(np.nanmean(divs)) if samples > 1 else float("nan")
-        row["frechet_kinetic"] = M.frechet_distance(real_feats, np.stack([M.kinetic_features(w, cfg.fps) for w in gen_worlds]))
+            # A diverged sample (inf or NaN joints) is counted and left out of the motion metrics, which
+            # would otherwise all be NaN; the count is reported next to them.
+            finite = np.isfinite(worlds).all(axis=(1, 2, 3))
+            nonfinite += int((~finite).sum())
+            if finite.any():
+                gen_worlds.append(worlds[finite][0])
+                divs.append(M.diversity(worlds[finite]))
+        row["nonfinite_samples"] = nonfinite
+        row["samples_total"] = samples * len(long_clips)
+        row.update(_motion_metrics(gen_worlds, cfg.fps, toes) if gen_worlds else
+                   {"skate_fraction": float("nan"), "contact_speed_ms": float("nan"), "jerk_ms3": float("nan")})
+        row["diversity_m"] = float(np.nanmean(divs)) if samples > 1 and divs else float("nan")
+        row["frechet_kinetic"] = (M.frechet_distance(real_feats, np.stack([M.kinetic_features(w, cfg.fps) for w in gen_worlds]))
+                                  if gen_worlds else float("nan"))
         table[name] = row
     summary = {"split": bvh_dir or split, "clips": len(long_clips), "samples_per_clip": samples, "table": table,
                "thresholds": {"contact_height_m": M.CONTACT_HEIGHT_M, "skate_speed_ms": M.SKATE_SPEED_MS}}
@@ -135,9 +144,10 @@ def _report(out_dir: Path, summary: dict) -> None:
             ("contact_speed_ms", "contact speed (m/s)"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
             ("frechet_kinetic", "Fréchet kinetic")]
     lines = [f"# Evaluation on {summary['split']} ({summary['clips']} clips, {summary['samples_per_clip']} samples each)", "",
-             "| model | " + " | ".join(c[1] for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+             "| model | " + " | ".join(c[1] for c in cols) + " | non-finite samples |", "|---" * (len(cols) + 2) + "|"]
     for name, row in summary["table"].items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(row.get(k), 1 if k == "bits_per_frame" else 3) for k, _ in cols) + " |")
+        bad = f"{row['nonfinite_samples']} / {row['samples_total']}" if "samples_total" in row else "–"
+        lines.append(f"| {name} | " + " | ".join(_fmt(row.get(k), 1 if k == "bits_per_frame" else 3) for k, _ in cols) + f" | {bad} |")
     t = summary["thresholds"]
     lines += ["", f"Foot contact: toe height < {t['contact_height_m']} m in consecutive frames; skating: horizontal toe speed > "
               f"{t['skate_speed_ms']} m/s. See `moglow_jax/evaluation/metrics.py` for every definition.", "", "![metrics](metrics.png)"]

@@ -53,11 +53,20 @@ def _sqrtm_psd(m: np.ndarray) -> np.ndarray:
 
 
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Fréchet distance between Gaussians fitted to the rows of ``a`` and ``b``."""
-    mu_a, mu_b = a.mean(0), b.mean(0)
-    ca, cb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    s = _sqrtm_psd(ca)
-    cross = np.sqrt(np.clip(np.linalg.eigvalsh(s @ cb @ s), 0, None)).sum()
+    """Fréchet distance between Gaussians fitted to the rows of ``a`` and ``b``; NaN when either holds a
+    non-finite value or fewer than two rows (no covariance), instead of a LAPACK error."""
+    if len(a) < 2 or len(b) < 2 or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return float("nan")
+    with np.errstate(over="ignore", invalid="ignore"):
+        mu_a, mu_b = a.mean(0), b.mean(0)
+        ca, cb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
+    if not (np.isfinite(ca).all() and np.isfinite(cb).all()):  # overflowing features of a diverged model
+        return float("nan")
+    try:
+        s = _sqrtm_psd(ca)
+        cross = np.sqrt(np.clip(np.linalg.eigvalsh(s @ cb @ s), 0, None)).sum()
+    except np.linalg.LinAlgError:
+        return float("nan")
     return float(((mu_a - mu_b) ** 2).sum() + np.trace(ca) + np.trace(cb) - 2 * cross)
 
 
