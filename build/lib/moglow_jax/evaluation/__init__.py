@@ -1,1 +1,0 @@
-"""Evaluation: held-out likelihood and motion-quality metrics, with a report."""

@@ -1,1 +1,0 @@
-"""Models: MoGlow (autoregressive), the fixed-length convolutional Glow, and baselines."""

@@ -1,1 +1,0 @@
-"""Synthesis: control paths, generation from a trained run, and rendering."""
