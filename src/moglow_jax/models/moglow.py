@@ -446,10 +446,10 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     ``plan``: :func:`generation_plan`, precomputed by a rollout (else built in this call).
 
     The flow steps run from K-1 down to 0 and each needs the previous one's output, but a frame's
-    conditioning projection and every recurrent layer's ``h_{t-1} @ w_hh`` do not: they are computed for
-    all K steps before the loop (one product with the whole weight stacks, which keeps the batch-1 case
-    near the bound of reading the weights once), leaving only the pass-through and inter-layer products
-    inside it.
+    conditioning projection and every recurrent layer's ``h_{t-1} @ w_hh`` do not. For batches up to
+    ``_HOIST_MAX_BATCH`` they are computed for all K steps before the loop (one product with the whole weight
+    stacks, which keeps the batch-1 case near the bound of reading the weights once), leaving only the
+    pass-through and inter-layer products inside it; larger batches compute them per step inside the loop.
     """
     control = _check_control(cfg, state, control)
     cond, controls = _frame_cond(cfg, state, control)
