@@ -466,28 +466,21 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     # slice). Large batches are bound by arithmetic, where per-step products inside the loop measured faster.
     small = b <= _HOIST_MAX_BATCH
     hoist = recurrent_kind and small
-    if small:
-        cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
-    else:
-        cond_proj = {"w_ih": net[0]["w_ih"], "b_ih": net[0]["b_ih"]}
-    if hoist:  # (K, layers, batch, G*H)
-        rec_proj = jnp.stack(
-            [jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + rec_bias[l][:, None, :] for l, layer in enumerate(net)],
-            axis=1,
-        )
-        rec_weights = jnp.zeros((k_steps, 0), cond.dtype)
-    else:
-        rec_proj = jnp.zeros((k_steps, 0), cond.dtype)
-        rec_weights = [{"w_hh": layer["w_hh"], "b_hh": bias} for layer, bias in zip(net, rec_bias)] if recurrent_kind else rec_proj
+    # Per-step inputs of the flow-step loop; None where a layout does not need them.
+    cond_proj = (jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
+                 if small else None)
+    first = None if small else [{"w_ih": net[0]["w_ih"], "b_ih": net[0]["b_ih"]}]
+    rec_proj = (jnp.stack([jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + rec_bias[l][:, None, :]
+                           for l, layer in enumerate(net)], axis=1)  # (K, layers, batch, G*H)
+                if hoist else None)
+    rec_weights = ([{"w_hh": layer["w_hh"], "b_hh": bias} for layer, bias in zip(net, rec_bias)]
+                   if recurrent_kind and not hoist else None)
     upper = [{"w_ih": layer["w_ih"], "b_ih": layer["b_ih"]} for layer in net[1:]]
 
     def body(z, xs):
-        an, w_inv, w_pass, c_proj, r_proj, r_weights, h, c, upper_k, out = xs
+        an, w_inv, w_pass, c_proj, first_k, r_proj, r_weights, h, c, upper_k, out = xs
         z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        if small:
-            gx = z_a @ w_pass + c_proj
-        else:
-            gx = z_a @ w_pass + cond @ c_proj["w_ih"][cfg.split :] + c_proj["b_ih"]
+        gx = z_a @ w_pass + c_proj if small else _first_projection(cfg, first_k, z_a, cond)
         if recurrent_kind:
             new_h, new_c = [], []
             for layer in range(cfg.num_layers):
@@ -505,7 +498,8 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
         x, _ = actnorm.forward(an, x)
         return x, (h, c)
 
-    xs = (params["actnorm"], plan.inverse_weights, plan.pass_weights, cond_proj, rec_proj, rec_weights, state.h, state.c, upper, params["out"])
+    xs = (params["actnorm"], plan.inverse_weights, plan.pass_weights, cond_proj, first, rec_proj, rec_weights,
+          state.h, state.c, upper, params["out"])
     pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), xs, reverse=True)
     return pose, _advance(cfg, state, h, c, pose, controls)
 
