@@ -414,30 +414,74 @@ def inverse_linear_weights(cfg: MoGlowConfig, params) -> Array:
 
 
 #: Largest batch whose generation step computes the conditioning and recurrent products of all K steps before
-#: the flow-step loop.
+#: the flow-step loop; larger batches compute them per step inside it.
 _HOIST_MAX_BATCH = 8
 
 
 class GenerationPlan(NamedTuple):
     """Constants of the generative direction, laid out once per set of parameters (:func:`generation_plan`).
 
-    ``inverse_weights``: ``(K, D, D)``, :func:`inverse_linear_weights`. ``cond_weights``: ``(cond_dim, K*G*H)``,
-    the conditioning rows of every step's first-layer input weights side by side, so one product per frame
-    projects ``cond_t`` for all K steps. ``pass_weights``: ``(K, D//2, G*H)``, the pass-through rows.
+    ``cond_weights``: ``(cond_dim, K*G*H)``, the conditioning rows of every step's first-layer input weights side
+    by side, so one product per frame projects ``cond_t`` for all K steps. ``steps``: a tuple of K pytrees, step
+    k's own weights as separate arrays (``actnorm``; ``inverse``, :func:`inverse_linear_weights`; ``pass``, the
+    pass-through rows of the first layer and its bias; ``cond``, its conditioning rows; ``recurrent``, each layer's ``w_hh`` and summed biases;
+    ``upper``, the input weights of layers above the first; ``out``). The flow-step loop picks step k's arrays
+    with ``lax.switch``: slicing step k out of a stacked weight inside the loop copies it, which at batch 1 cost
+    more than the product itself (6.0 ms against 2.0 ms for sixteen ``(1, 512) @ (512, 2048)`` products).
     """
 
-    inverse_weights: Array
     cond_weights: Array
-    pass_weights: Array
+    steps: tuple
 
 
 def generation_plan(cfg: MoGlowConfig, params) -> GenerationPlan:
     """Per-parameter constants for :func:`step` and :func:`generate_from_latent`; a rollout or a streaming
-    loop computes it once (a few matrix copies, the size of the first layers' weights) and reuses it."""
-    w = params["net"][0]["w_ih"]  # (K, split + cond_dim, G*H)
-    k, _, gh = w.shape
-    cond_w = jnp.moveaxis(w[:, cfg.split :], 0, 1).reshape(cfg.cond_dim, k * gh)
-    return GenerationPlan(inverse_linear_weights(cfg, params), cond_w, w[:, : cfg.split])
+    loop computes it once (copies of the weights the flow-step loop reads, laid out per step) and reuses it."""
+    net = params["net"]
+    w = net[0]["w_ih"]  # (K, split + cond_dim, G*H)
+    k_steps, _, gh = w.shape
+    cond_w = jnp.moveaxis(w[:, cfg.split :], 0, 1).reshape(cfg.cond_dim, k_steps * gh)
+    inverse = inverse_linear_weights(cfg, params)
+    recurrent_kind = cfg.network != "ff"
+    steps = []
+    for k in range(k_steps):
+        take = lambda tree, k=k: jax.tree_util.tree_map(lambda a: a[k], tree)
+        steps.append({
+            "actnorm": take(params["actnorm"]),
+            "inverse": inverse[k],
+            "pass": {"w": w[k, : cfg.split], "b": net[0]["b_ih"][k]},
+            "cond": w[k, cfg.split :],
+            "recurrent": ([{"w_hh": layer["w_hh"][k], "b_hh": layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))[k]}
+                           for layer in net] if recurrent_kind else []),
+            "upper": [{"w_ih": layer["w_ih"][k], "b_ih": layer["b_ih"][k]} for layer in net[1:]],
+            "out": take(params["out"]),
+        })
+    return GenerationPlan(cond_w, tuple(steps))
+
+
+def _generate_step(cfg: MoGlowConfig, w, z, cond, cond_proj, rec_proj, h, c):
+    """Flow step k in the generative direction, ``w`` its weights from :class:`GenerationPlan`. ``cond_proj``:
+    ``cond_t @ W_cond_k``, or None to compute it from ``cond``; ``rec_proj``: ``(layers, batch, G*H)``
+    recurrent products, or None to compute them."""
+    z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
+    gx = z_a @ w["pass"]["w"] + w["pass"]["b"] + (cond @ w["cond"] if cond_proj is None else cond_proj)
+    if cfg.network == "ff":
+        below = jax.nn.relu(jax.nn.relu(gx) @ w["upper"][0]["w_ih"] + w["upper"][0]["b_ih"])
+    else:
+        new_h, new_c = [], []
+        for layer in range(cfg.num_layers):
+            if layer > 0:
+                gx = below @ w["upper"][layer - 1]["w_ih"] + w["upper"][layer - 1]["b_ih"]
+            rec = w["recurrent"][layer]
+            gh = rec_proj[layer] if rec_proj is not None else h[layer] @ rec["w_hh"] + rec["b_hh"]
+            below, cl = recurrent.cell_from_gates(cfg.network, gx, gh, h[layer], c[layer])
+            new_h.append(below)
+            new_c.append(cl)
+        h, c = jnp.stack(new_h), jnp.stack(new_c)
+    x_b, _ = affine_generate(z_b, below @ w["out"]["w"] + w["out"]["b"], cfg.scale_kind)
+    x = jnp.concatenate([z_a, x_b], axis=-1) @ w["inverse"]
+    x, _ = ActNorm(cfg.pose_dim).forward(w["actnorm"], x)
+    return x, (h, c)
 
 
 def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, plan: GenerationPlan | None = None) -> tuple[Array, StreamState]:
@@ -447,59 +491,35 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
 
     The flow steps run from K-1 down to 0 and each needs the previous one's output, but a frame's
     conditioning projection and every recurrent layer's ``h_{t-1} @ w_hh`` do not. For batches up to
-    ``_HOIST_MAX_BATCH`` they are computed for all K steps before the loop (one product with the whole weight
-    stacks, which keeps the batch-1 case near the bound of reading the weights once), leaving only the
-    pass-through and inter-layer products inside it; larger batches compute them per step inside the loop.
+    ``_HOIST_MAX_BATCH`` they are computed for all K steps before the loop (one product with the side-by-side
+    conditioning weights, one batched product over the ``w_hh`` stacks), which keeps the batch-1 case near the
+    bound of reading the weights once; larger batches, bound by arithmetic, compute them per step inside the
+    loop, where per-step products measured faster. Inside the loop, step k's weights are its own arrays from
+    the plan, chosen by ``lax.switch`` (no per-step copy of a slice of a stacked weight).
     """
     control = _check_control(cfg, state, control)
     cond, controls = _frame_cond(cfg, state, control)
     if plan is None:
         plan = generation_plan(cfg, params)
-    actnorm = ActNorm(cfg.pose_dim)
     net = params["net"]
     b, k_steps = cond.shape[0], cfg.num_steps
     gh = net[0]["b_ih"].shape[-1]
-    recurrent_kind = cfg.network != "ff"
-    rec_bias = [layer.get("b_hh", jnp.zeros_like(layer["b_ih"])) for layer in net] if recurrent_kind else []
-    # Small batches are bound by reading the weights, so the conditioning products and the recurrent products
-    # h_{t-1} @ w_hh of all K steps are each one product over the whole stacks (no per-step copy of a weight
-    # slice). Large batches are bound by arithmetic, where per-step products inside the loop measured faster.
     small = b <= _HOIST_MAX_BATCH
-    hoist = recurrent_kind and small
-    # Per-step inputs of the flow-step loop; None where a layout does not need them.
-    cond_proj = (jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1) + net[0]["b_ih"][:, None, :]
-                 if small else None)
-    first = None if small else [{"w_ih": net[0]["w_ih"], "b_ih": net[0]["b_ih"]}]
-    rec_proj = (jnp.stack([jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + rec_bias[l][:, None, :]
-                           for l, layer in enumerate(net)], axis=1)  # (K, layers, batch, G*H)
-                if hoist else None)
-    rec_weights = ([{"w_hh": layer["w_hh"], "b_hh": bias} for layer, bias in zip(net, rec_bias)]
-                   if recurrent_kind and not hoist else None)
-    upper = [{"w_ih": layer["w_ih"], "b_ih": layer["b_ih"]} for layer in net[1:]]
+    cond_proj, rec_proj = None, None
+    if small:
+        cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1)  # (K, batch, G*H)
+    if small and cfg.network != "ff":
+        rec_proj = jnp.stack([jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + w_b[:, None, :]
+                              for l, (layer, w_b) in enumerate(
+                                  (layer, layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))) for layer in net)],
+                             axis=1)  # (K, layers, batch, G*H)
+    branches = [lambda *a, w=w: _generate_step(cfg, w, *a) for w in plan.steps]
 
     def body(z, xs):
-        an, w_inv, w_pass, c_proj, first_k, r_proj, r_weights, h, c, upper_k, out = xs
-        z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        gx = z_a @ w_pass + c_proj if small else _first_projection(cfg, first_k, z_a, cond)
-        if recurrent_kind:
-            new_h, new_c = [], []
-            for layer in range(cfg.num_layers):
-                if layer > 0:
-                    gx = below @ upper_k[layer - 1]["w_ih"] + upper_k[layer - 1]["b_ih"]
-                gh = r_proj[layer] if hoist else h[layer] @ r_weights[layer]["w_hh"] + r_weights[layer]["b_hh"]
-                below, cl = recurrent.cell_from_gates(cfg.network, gx, gh, h[layer], c[layer])
-                new_h.append(below)
-                new_c.append(cl)
-            h, c = jnp.stack(new_h), jnp.stack(new_c)
-        else:
-            below = jax.nn.relu(jax.nn.relu(gx) @ upper_k[0]["w_ih"] + upper_k[0]["b_ih"])
-        x_b, _ = affine_generate(z_b, below @ out["w"] + out["b"], cfg.scale_kind)
-        x = jnp.concatenate([z_a, x_b], axis=-1) @ w_inv
-        x, _ = actnorm.forward(an, x)
-        return x, (h, c)
+        k, c_proj, r_proj, h, c = xs
+        return lax.switch(k, branches, z, cond, c_proj, r_proj, h, c)
 
-    xs = (params["actnorm"], plan.inverse_weights, plan.pass_weights, cond_proj, first, rec_proj, rec_weights,
-          state.h, state.c, upper, params["out"])
+    xs = (jnp.arange(k_steps), cond_proj, rec_proj, state.h, state.c)
     pose, (h, c) = lax.scan(body, z.astype(state.poses.dtype), xs, reverse=True)
     return pose, _advance(cfg, state, h, c, pose, controls)
 
