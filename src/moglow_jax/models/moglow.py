@@ -304,20 +304,24 @@ def _normalise_window_wavefront(cfg: MoGlowConfig, params, x: Array, cond: Array
 
 
 def _normalise_window_sequential(cfg: MoGlowConfig, params, x: Array, cond: Array):
-    """All frames of a window through the K steps (scan over steps; each recurrence scans over time)."""
+    """All frames of a window through the K steps (scan over steps; each recurrence scans over time).
+
+    The K steps work time-major, ``(T, batch, .)`` (every op but the recurrences is per frame), so the
+    recurrences need no transposes; only the inputs and outputs are transposed, once."""
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
+    x, cond = jnp.swapaxes(x, 0, 1), jnp.swapaxes(cond, 0, 1)
 
     def body(carry, p):
         x, log_det = carry
         x, ld1 = actnorm.inverse(p["actnorm"], x)
         x, ld2 = linear.inverse(p["linear"], x)
         z_a, x_b = x[..., : cfg.split], x[..., cfg.split :]
-        h = recurrent.run_sequence(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond))
+        h = recurrent.run_sequence(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond), time_major=True)
         z_b, ld3 = affine_normalise(x_b, h @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
         return (jnp.concatenate([z_a, z_b], axis=-1), log_det + ld1 + ld2 + ld3), None
 
     (z, log_det), _ = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), params)
-    return z, log_det
+    return jnp.swapaxes(z, 0, 1), jnp.swapaxes(log_det, 0, 1)
 
 
 def dropout_mask(cfg: MoGlowConfig, key, batch: int, frames: int) -> Array:

@@ -94,11 +94,12 @@ def cell_from_gates(kind: Kind, gx, gh, h, c):
     raise ValueError(kind)
 
 
-def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True):
+def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True, time_major: bool = False):
     """Hidden layers over a whole sequence, states starting at zero.
 
-    ``first_projection``: ``(batch, T, G*H)`` (already ``x @ w_ih + b_ih`` for layer 0). Returns the top
-    layer's outputs ``(batch, T, H)``. Each recurrent layer is one ``lax.scan`` over time whose body is
+    ``first_projection``: ``(batch, T, G*H)`` (already ``x @ w_ih + b_ih`` for layer 0), or ``(T, batch, G*H)``
+    with ``time_major=True``. Returns the top layer's outputs ``(batch, T, H)`` (``(T, batch, H)`` time-major).
+    Time-major input saves two transposes per layer (the loops run over the leading axis). Each recurrent layer is one ``lax.scan`` over time whose body is
     only ``h @ w_hh`` and the gates; the next layer's input projection is one matrix product over all frames.
 
     ``fused_backward`` (LSTM only): reverse-mode derivatives come from :func:`lstm_layer`'s hand-written
@@ -111,14 +112,14 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
         h = jax.nn.relu(first_projection)
         p = layers_params[1]
         return jax.nn.relu(h @ p["w_ih"] + p["b_ih"])
-    gx = first_projection
+    gx = first_projection if time_major else jnp.swapaxes(first_projection, 0, 1)  # (T, batch, G*H)
     hidden = layers_params[0]["w_hh"].shape[0]
-    batch = gx.shape[0]
+    batch = gx.shape[1]
     for layer, p in enumerate(layers_params):
         if layer > 0:
             gx = h_seq @ p["w_ih"] + p["b_ih"]
         if kind == "lstm" and fused_backward:
-            h_seq = jnp.swapaxes(lstm_layer(p["w_hh"], jnp.swapaxes(gx + p.get("b_hh", 0.0), 0, 1)), 0, 1)
+            h_seq = lstm_layer(p["w_hh"], gx + p.get("b_hh", 0.0))
             continue
         h0 = jnp.zeros((batch, hidden), gx.dtype)
 
@@ -126,9 +127,8 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
             h, c = _cell(kind, p, g_t, *carry)
             return (h, c), h
 
-        _, h_seq = lax.scan(body, (h0, h0), jnp.swapaxes(gx, 0, 1))
-        h_seq = jnp.swapaxes(h_seq, 0, 1)
-    return h_seq
+        _, h_seq = lax.scan(body, (h0, h0), gx)
+    return h_seq if time_major else jnp.swapaxes(h_seq, 0, 1)
 
 
 def _lstm_forward_scan(w_hh, gates_in):
@@ -187,7 +187,9 @@ def _lstm_layer_bwd(residuals, d_hs):
 
     init = (jnp.zeros_like(hs[0]), jnp.zeros_like(hs[0]))
     _, d_gates = lax.scan(body, init, (d_hs, gate_factor, dc_from_dh, forget), reverse=True)
-    d_w = jnp.einsum("tbh,tbg->hg", h_prev, d_gates)  # one product for all frames
+    # One product for all frames, on flattened (T*batch, .) operands: measured faster than the einsum over
+    # (t, b) (76 against 109 ms at (7000, 512) x (7000, 2048)).
+    d_w = h_prev.reshape(-1, h_prev.shape[-1]).T @ d_gates.reshape(-1, d_gates.shape[-1])
     return d_w, d_gates
 
 
