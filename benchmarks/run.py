@@ -106,6 +106,9 @@ def model_cfg(preset: str, overrides: list[str]):
 def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     import jax
     import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
 
     from moglow_jax.models import moglow
     from moglow_jax.training.config import TrainConfig
@@ -120,8 +123,15 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     opt = make_optimizer(1e-3, 1000, 1e-4, 5.0, 100.0)
     tc = TrainConfig(model_type="moglow", model=cfg)
     state = {"params": params, "opt_state": opt.init(params), "step": jnp.zeros((), jnp.int32), "key": key}
-    step = jax.jit(make_train_step(tc, opt), donate_argnums=0)
     b = {"poses": poses, "controls": controls}
+    devices = jax.devices()
+    if len(devices) > 1:  # as the trainer does: replicated state, the batch split over the devices
+        mesh = jax.sharding.Mesh(np.array(devices), ("data",))
+        rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+        state, b = jax.device_put(state, rep), jax.device_put(b, split)
+        step = jax.jit(make_train_step(tc, opt, mesh), donate_argnums=0, out_shardings=(rep, rep, rep))
+    else:
+        step = jax.jit(make_train_step(tc, opt), donate_argnums=0)
     t = time.perf_counter()
     lowered = step.lower(state, b)
     t_lower = time.perf_counter() - t
@@ -138,7 +148,7 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
         ts.append(time.perf_counter() - t)
     s = summary(ts)
     fpf = train_flops_per_frame(cfg)
-    return {"batch": batch, "frames": frames, "lower_s": t_lower, "compile_s": t_compile, **s,
+    return {"batch": batch, "frames": frames, "devices": len(devices), "lower_s": t_lower, "compile_s": t_compile, **s,
             "frames_per_s": batch * frames / s["median_s"], "train_flops_per_frame": fpf,
             "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
 
@@ -198,6 +208,10 @@ def bench_stream(cfg, calls: int) -> dict:
 
 
 def child(args) -> dict:
+    from moglow_jax.training import trainer
+
+    if args.what == "train":  # before any JAX operation, as the CLI does
+        trainer.split_cpu_into_devices(trainer.cpu_devices_for(args.batch, args.devices))
     import jax
 
     from moglow_jax.models import moglow
@@ -233,14 +247,14 @@ def run_child(preset, what, overrides, **kw) -> dict:
     return result
 
 
-def scaling(preset, overrides, repeats) -> dict:
+def scaling(preset, overrides, repeats, devices="auto") -> dict:
     rows = {"window": [], "batch": [], "num_steps": []}
     for frames in (35, 70, 140):
-        rows["window"].append(run_child(preset, "train", overrides, batch=32, frames=frames, repeats=repeats))
+        rows["window"].append(run_child(preset, "train", overrides, batch=32, frames=frames, repeats=repeats, devices=devices))
     for batch in (16, 32, 100):
-        rows["batch"].append(run_child(preset, "train", overrides, batch=batch, frames=70, repeats=repeats))
+        rows["batch"].append(run_child(preset, "train", overrides, batch=batch, frames=70, repeats=repeats, devices=devices))
     for k in (4, 8, 16):
-        rows["num_steps"].append(run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, repeats=repeats))
+        rows["num_steps"].append(run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, repeats=repeats, devices=devices))
     return rows
 
 
@@ -278,6 +292,8 @@ def main():
     p.add_argument("--repeats", type=int, default=10, help="timed repetitions after warm-up")
     p.add_argument("--calls", type=int, default=300, help="streaming calls timed")
     p.add_argument("--sample-batches", default="1,100", help="batches for the sampling benchmark")
+    p.add_argument("--devices", default="auto", help="training: CPU devices for data parallelism, as `moglow-jax train "
+                   "--cpu-devices` (default auto: one per core that divides the batch; 1: a single device)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:
@@ -291,7 +307,8 @@ def main():
     whats = ["train", "sample", "stream"] if args.what == "all" else [args.what]
     for what in whats:
         if what == "train":
-            result["train"] = run_child(args.preset, "train", args.set, batch=args.batch, frames=args.frames, repeats=args.repeats)
+            result["train"] = run_child(args.preset, "train", args.set, batch=args.batch, frames=args.frames, repeats=args.repeats,
+                                        devices=args.devices)
             r = result["train"]["result"]
             r["utilisation_of_matmul_peak"] = r["achieved_gflops"] / result["matmul_f32_gflops"]
         elif what == "sample":
@@ -301,7 +318,7 @@ def main():
         elif what == "stream":
             result["stream"] = run_child(args.preset, "stream", args.set, calls=args.calls)
         elif what == "scaling":
-            result["scaling"] = scaling(args.preset, args.set, max(3, args.repeats // 2))
+            result["scaling"] = scaling(args.preset, args.set, max(3, args.repeats // 2), args.devices)
             if args.out:
                 plot_scaling(result["scaling"], Path(args.out).with_suffix(".png"))
     text = json.dumps(result, indent=2)

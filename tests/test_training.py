@@ -113,10 +113,28 @@ def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, t
     single = _worker([str(tmp_path / "r1"), str(tmp_path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""})
     _finish(single)
     multi = _worker([str(tmp_path / "r4"), str(tmp_path / "four.npz"), str(data_dir), *QUICK],
-                    {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+                    {"XLA_FLAGS": "", "MOGLOW_TEST_CPU_DEVICES": "4"})  # trainer.split_cpu_into_devices(4)
     _finish(multi)
     assert int(np.load(tmp_path / "four.npz")["devices"]) == 4
     _compare(tmp_path / "one.npz", tmp_path / "four.npz", 2e-4)
+
+
+def test_cpu_device_count_choice_and_errors():
+    import jax
+
+    from moglow_jax.training.trainer import TrainingError, cpu_devices_for, split_cpu_into_devices
+
+    cores = len(os.sched_getaffinity(0))
+    assert cpu_devices_for(32) == max(d for d in range(1, min(cores, 32) + 1) if 32 % d == 0)
+    assert cpu_devices_for(7) in (1, 7) and 7 % cpu_devices_for(7) == 0
+    assert cpu_devices_for(32, "4") == 4 and cpu_devices_for(32, 1) == 1
+    assert cpu_devices_for(32, "4", processes=2) == 4
+    with pytest.raises(TrainingError, match="divide the per-process batch of 16"):
+        cpu_devices_for(32, 3, processes=2)
+    with pytest.raises(TrainingError, match="whole number or 'auto'"):
+        cpu_devices_for(32, "two")
+    jax.devices()  # backends are up in this process: too late to split, and it says so
+    assert split_cpu_into_devices(2) == 0 and split_cpu_into_devices(1) == 1
 
 
 def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):

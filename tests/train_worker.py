@@ -1,5 +1,6 @@
 """Subprocess entry for the distributed tests: train a few steps, write the final params (process 0)."""
 
+import os
 import sys
 
 import jax
@@ -11,6 +12,8 @@ from moglow_jax.training.config import build_config
 if __name__ == "__main__":
     run_dir, out, data = sys.argv[1], sys.argv[2], sys.argv[3]
     overrides = sys.argv[4:]
+    if os.environ.get("MOGLOW_TEST_CPU_DEVICES"):
+        assert trainer.split_cpu_into_devices(int(os.environ["MOGLOW_TEST_CPU_DEVICES"])) > 1
     trainer.initialize_distributed()
     cfg = build_config("tiny", overrides)
     result = trainer.train(cfg, run_dir, data, progress=False)

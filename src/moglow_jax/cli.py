@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -20,12 +21,17 @@ def cmd_train(args) -> int:
     from .training import trainer
     from .training.config import TrainConfig, build_config
 
-    trainer.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     run = Path(args.run)
     if args.resume:
         cfg = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
     else:
         cfg = build_config(args.preset, args.overrides, args.model_type)
+    distributed = bool(args.coordinator or os.environ.get("JAX_COORDINATOR_ADDRESS"))
+    # Before any JAX operation: the CPU as several devices for data parallelism (no effect on accelerators).
+    if not distributed or args.cpu_devices != "auto":
+        processes = int(args.num_processes or os.environ.get("JAX_NUM_PROCESSES", 1)) if distributed else 1
+        trainer.split_cpu_into_devices(trainer.cpu_devices_for(cfg.batch_size, args.cpu_devices, processes))
+    trainer.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     print(f"training {cfg.model_type} ({cfg.preset}) for {cfg.steps} steps into {run}", file=sys.stderr)
     out = trainer.train(cfg, run, args.data, resume=args.resume, progress=not args.quiet)
     print(json.dumps({k: v for k, v in out.items() if k != "state"}))
@@ -65,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--run", required=True, help="run directory (created)")
     t.add_argument("--resume", action="store_true", help="continue the run in --run exactly where it stopped")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--cpu-devices", default="auto", metavar="N|auto",
+                   help="on a CPU, train data-parallel over N XLA devices, one batch slice each (default auto: the "
+                        "largest divisor of the batch up to the number of cores; 1 for a single device). Ignored on GPUs")
     t.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port (or $JAX_COORDINATOR_ADDRESS)")
     t.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes (or $JAX_NUM_PROCESSES)")
     t.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index (or $JAX_PROCESS_ID)")
