@@ -210,13 +210,13 @@ def bench_stream(cfg, calls: int) -> dict:
 def child(args) -> dict:
     from moglow_jax.training import trainer
 
+    cfg = model_cfg(args.preset, args.set)
     if args.what == "train":  # before any JAX operation, as the CLI does
-        trainer.split_cpu_into_devices(trainer.cpu_devices_for(args.batch, args.devices))
+        trainer.split_cpu_into_devices(trainer.cpu_devices_for(args.batch, args.devices, hidden=cfg.hidden))
     import jax
 
     from moglow_jax.models import moglow
 
-    cfg = model_cfg(args.preset, args.set)
     shapes = jax.eval_shape(lambda: moglow.init(cfg, jax.random.PRNGKey(0), jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.pose_dim)),
                                                 jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.control_dim))))
     out = {"workload": args.what, "config": cfg.to_dict(), "parameters": moglow.count_parameters(shapes)}
@@ -293,7 +293,7 @@ def main():
     p.add_argument("--calls", type=int, default=300, help="streaming calls timed")
     p.add_argument("--sample-batches", default="1,100", help="batches for the sampling benchmark")
     p.add_argument("--devices", default="auto", help="training: CPU devices for data parallelism, as `moglow-jax train "
-                   "--cpu-devices` (default auto: one per core that divides the batch; 1: a single device)")
+                   "--cpu-devices` (default auto, the same rule; 1: a single device)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:

@@ -75,3 +75,21 @@ def test_moglow_training_gradients_equal_autodiff(monkeypatch):
         assert tree_max_abs_diff(fused[1], auto[1]) < 1e-11
         # The pinned difference is not vacuous: the gradients are far from zero.
         assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree_util.tree_leaves(fused[1])) > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["lstm", "gru", "ff"])
+def test_time_major_layout_is_the_transposed_same_function(kind):
+    """``run_sequence(..., time_major=True)`` on ``(T, batch, .)`` input gives the batch-major outputs transposed,
+    for values and input gradients (the MoGlow training path uses the time-major layout)."""
+    with x64_context():
+        k = jax.random.split(jax.random.PRNGKey(4), 3)
+        net = recurrent.init_network(k[0], kind, 5, 6, 2, True, jnp.float64)
+        gx = jax.random.normal(k[1], (3, 9, recurrent.GATES[kind] * 6), jnp.float64)
+        target = jax.random.normal(k[2], (3, 9, 6), jnp.float64)
+        batch_major = lambda g: jnp.sum(jnp.tanh(recurrent.run_sequence(kind, net, g)) * target)
+        time_major = lambda g: jnp.sum(jnp.tanh(jnp.swapaxes(
+            recurrent.run_sequence(kind, net, jnp.swapaxes(g, 0, 1), time_major=True), 0, 1)) * target)
+        (va, ga), (vb, gb) = jax.value_and_grad(batch_major)(gx), jax.value_and_grad(time_major)(gx)
+        np.testing.assert_allclose(va, vb, rtol=1e-13)
+        np.testing.assert_allclose(ga, gb, rtol=1e-12, atol=1e-14)
+        assert float(jnp.max(jnp.abs(ga))) > 1e-3

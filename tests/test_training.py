@@ -129,6 +129,8 @@ def test_cpu_device_count_choice_and_errors():
     assert cpu_devices_for(7) in (1, 7) and 7 % cpu_devices_for(7) == 0
     assert cpu_devices_for(32, "4") == 4 and cpu_devices_for(32, 1) == 1
     assert cpu_devices_for(32, "4", processes=2) == 4
+    assert cpu_devices_for(100, hidden=512) == 1 and cpu_devices_for(100, "2", hidden=512) == 2  # paper: one device
+    assert cpu_devices_for(32, hidden=128) == cpu_devices_for(32)
     with pytest.raises(TrainingError, match="divide the per-process batch of 16"):
         cpu_devices_for(32, 3, processes=2)
     with pytest.raises(TrainingError, match="whole number or 'auto'"):

@@ -30,7 +30,8 @@ def cmd_train(args) -> int:
     # Before any JAX operation: the CPU as several devices for data parallelism (no effect on accelerators).
     if not distributed or args.cpu_devices != "auto":
         processes = int(args.num_processes or os.environ.get("JAX_NUM_PROCESSES", 1)) if distributed else 1
-        trainer.split_cpu_into_devices(trainer.cpu_devices_for(cfg.batch_size, args.cpu_devices, processes))
+        hidden = getattr(cfg.model, "hidden", None)
+        trainer.split_cpu_into_devices(trainer.cpu_devices_for(cfg.batch_size, args.cpu_devices, processes, hidden))
     trainer.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     print(f"training {cfg.model_type} ({cfg.preset}) for {cfg.steps} steps into {run}", file=sys.stderr)
     out = trainer.train(cfg, run, args.data, resume=args.resume, progress=not args.quiet)
@@ -73,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--cpu-devices", default="auto", metavar="N|auto",
                    help="on a CPU, train data-parallel over N XLA devices, one batch slice each (default auto: the "
-                        "largest divisor of the batch up to the number of cores; 1 for a single device). Ignored on GPUs")
+                        "largest divisor of the batch up to the number of cores while batch x hidden <= 16384, "
+                        "else 1; 1 for a single device). Ignored on GPUs")
     t.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port (or $JAX_COORDINATOR_ADDRESS)")
     t.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes (or $JAX_NUM_PROCESSES)")
     t.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index (or $JAX_PROCESS_ID)")

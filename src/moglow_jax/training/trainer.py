@@ -51,10 +51,18 @@ def initialize_distributed(coordinator: str | None = None, num_processes: int | 
     jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
 
 
-def cpu_devices_for(batch_size: int, requested: int | str = "auto", processes: int = 1) -> int:
+#: ``auto`` splits the CPU only while ``batch * hidden`` (per process) is at most this: the recurrences' per-frame
+#: products are then too small to keep several cores busy. Measured on 2 cores (benchmarks/README.md): H 128,
+#: batch 32 (4,096) trains 20% faster on 2 devices; `paper`, H 512, batch 100 (51,200) is no faster and needs
+#: 1.2 GB more memory.
+SPLIT_CPU_MAX_BATCH_HIDDEN = 16_384
+
+
+def cpu_devices_for(batch_size: int, requested: int | str = "auto", processes: int = 1, hidden: int | None = None) -> int:
     """How many XLA CPU devices :func:`split_cpu_into_devices` makes: ``requested`` if an integer (it must
-    divide the per-process batch), else (``"auto"``) the largest divisor of the per-process batch that is at
-    most this process's number of cores."""
+    divide the per-process batch), else (``"auto"``) 1 when ``batch * hidden`` exceeds
+    ``SPLIT_CPU_MAX_BATCH_HIDDEN``, otherwise the largest divisor of the per-process batch that is at most this
+    process's number of cores."""
     per_process = batch_size // max(processes, 1)
     if requested != "auto":
         try:
@@ -64,6 +72,8 @@ def cpu_devices_for(batch_size: int, requested: int | str = "auto", processes: i
         if n < 1 or per_process % n:
             raise TrainingError(f"--cpu-devices {n} must be >= 1 and divide the per-process batch of {per_process}")
         return n
+    if hidden is not None and per_process * hidden > SPLIT_CPU_MAX_BATCH_HIDDEN:
+        return 1
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(d for d in range(1, min(cores, per_process) + 1) if per_process % d == 0)
 
@@ -72,7 +82,8 @@ def split_cpu_into_devices(n: int) -> int:
     """Expose the host CPU as ``n`` XLA devices, so that data-parallel training (one batch slice per device,
     see :func:`make_train_step`) keeps every core busy in the recurrences: a time step's small matrix product
     runs on one core, so one device leaves the others idle there. Training a step of H 128, K 8, batch 32 on
-    2 cores measured 20% faster with 2 devices (benchmarks/README.md). Results are the same up to float
+    2 cores measured 20% faster with 2 devices (benchmarks/README.md; not the `paper` model, whose products
+    already use both cores). Results are the same up to float
     rounding (the gradient is a mean of per-device means). Only the CPU platform is affected, and it must be
     called before JAX initialises its backends (before any JAX operation); returns the device count set, or
     0 when it was too late (JAX keeps its current devices)."""
