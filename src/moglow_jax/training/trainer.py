@@ -89,6 +89,13 @@ def split_cpu_into_devices(n: int) -> int:
     0 when it was too late (JAX keeps its current devices)."""
     if n <= 1:
         return 1
+    try:  # JAX's own check; once the backends exist, a repeated update of the same value would not raise
+        from jax._src.xla_bridge import backends_are_initialized
+
+        if backends_are_initialized():
+            return 0
+    except ImportError:
+        pass
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:  # backends already initialised: keep what is there
