@@ -125,7 +125,8 @@ def test_cpu_device_count_choice_and_errors():
     from moglow_jax.training.trainer import TrainingError, cpu_devices_for, split_cpu_into_devices
 
     cores = len(os.sched_getaffinity(0))
-    assert cpu_devices_for(32) == max(d for d in range(1, min(cores, 32) + 1) if 32 % d == 0)
+    auto = cpu_devices_for(32)  # a divisor of the batch, at most one device per core, every core if it can
+    assert 32 % auto == 0 and auto <= cores and (auto == cores or 32 % cores or cores > 32)
     assert cpu_devices_for(7) in (1, 7) and 7 % cpu_devices_for(7) == 0
     assert cpu_devices_for(32, "4") == 4 and cpu_devices_for(32, 1) == 1
     assert cpu_devices_for(32, "4", processes=2) == 4

@@ -428,14 +428,19 @@ class GenerationPlan(NamedTuple):
     ``cond_weights``: ``(cond_dim, K*G*H)``, the conditioning rows of every step's first-layer input weights side
     by side, so one product per frame projects ``cond_t`` for all K steps. ``steps``: a tuple of K pytrees, step
     k's own weights as separate arrays (``actnorm``; ``inverse``, :func:`inverse_linear_weights`; ``pass``, the
-    pass-through rows of the first layer and its bias; ``cond``, its conditioning rows; ``recurrent``, each layer's ``w_hh`` and summed biases;
-    ``upper``, the input weights of layers above the first; ``out``). The flow-step loop picks step k's arrays
+    pass-through rows of the first layer and its bias; ``cond``, its conditioning rows; ``recurrent``, each
+    layer's ``w_hh`` and ``b_hh``; ``upper``, the input weights of layers above the first; ``out``). The flow-step loop picks step k's arrays
     with ``lax.switch``: slicing step k out of a stacked weight inside the loop copies it, which at batch 1 cost
     more than the product itself (6.0 ms against 2.0 ms for sixteen ``(1, 512) @ (512, 2048)`` products).
     """
 
     cond_weights: Array
     steps: tuple
+
+
+def _recurrent_bias(layer) -> Array:
+    """``b_hh`` of a recurrent layer, zeros for a layer that keeps one bias (``two_biases=False``)."""
+    return layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))
 
 
 def generation_plan(cfg: MoGlowConfig, params) -> GenerationPlan:
@@ -445,22 +450,18 @@ def generation_plan(cfg: MoGlowConfig, params) -> GenerationPlan:
     w = net[0]["w_ih"]  # (K, split + cond_dim, G*H)
     k_steps, _, gh = w.shape
     cond_w = jnp.moveaxis(w[:, cfg.split :], 0, 1).reshape(cfg.cond_dim, k_steps * gh)
-    inverse = inverse_linear_weights(cfg, params)
-    recurrent_kind = cfg.network != "ff"
-    steps = []
-    for k in range(k_steps):
-        take = lambda tree, k=k: jax.tree_util.tree_map(lambda a: a[k], tree)
-        steps.append({
-            "actnorm": take(params["actnorm"]),
-            "inverse": inverse[k],
-            "pass": {"w": w[k, : cfg.split], "b": net[0]["b_ih"][k]},
-            "cond": w[k, cfg.split :],
-            "recurrent": ([{"w_hh": layer["w_hh"][k], "b_hh": layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))[k]}
-                           for layer in net] if recurrent_kind else []),
-            "upper": [{"w_ih": layer["w_ih"][k], "b_ih": layer["b_ih"][k]} for layer in net[1:]],
-            "out": take(params["out"]),
-        })
-    return GenerationPlan(cond_w, tuple(steps))
+    stacked = {  # every entry (K, ...); unstacked below into one pytree per step
+        "actnorm": params["actnorm"],
+        "inverse": inverse_linear_weights(cfg, params),
+        "pass": {"w": w[:, : cfg.split], "b": net[0]["b_ih"]},
+        "cond": w[:, cfg.split :],
+        "recurrent": ([{"w_hh": layer["w_hh"], "b_hh": _recurrent_bias(layer)} for layer in net]
+                      if cfg.network != "ff" else []),
+        "upper": [{"w_ih": layer["w_ih"], "b_ih": layer["b_ih"]} for layer in net[1:]],
+        "out": params["out"],
+    }
+    steps = tuple(jax.tree_util.tree_map(lambda a, k=k: a[k], stacked) for k in range(k_steps))
+    return GenerationPlan(cond_w, steps)
 
 
 def _generate_step(cfg: MoGlowConfig, w, z, cond, cond_proj, rec_proj, h, c):
@@ -513,10 +514,8 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     if small:
         cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1)  # (K, batch, G*H)
     if small and cfg.network != "ff":
-        rec_proj = jnp.stack([jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + w_b[:, None, :]
-                              for l, (layer, w_b) in enumerate(
-                                  (layer, layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))) for layer in net)],
-                             axis=1)  # (K, layers, batch, G*H)
+        rec_proj = jnp.stack([jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + _recurrent_bias(layer)[:, None, :]
+                              for l, layer in enumerate(net)], axis=1)  # (K, layers, batch, G*H)
     branches = [lambda *a, w=w: _generate_step(cfg, w, *a) for w in plan.steps]
 
     def body(z, xs):

@@ -99,8 +99,9 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
 
     ``first_projection``: ``(batch, T, G*H)`` (already ``x @ w_ih + b_ih`` for layer 0), or ``(T, batch, G*H)``
     with ``time_major=True``. Returns the top layer's outputs ``(batch, T, H)`` (``(T, batch, H)`` time-major).
-    Time-major input saves two transposes per layer (the loops run over the leading axis). Each recurrent layer is one ``lax.scan`` over time whose body is
-    only ``h @ w_hh`` and the gates; the next layer's input projection is one matrix product over all frames.
+    Time-major input saves two transposes per layer (the loops run over the leading axis). Each recurrent layer
+    is one ``lax.scan`` over time whose body is only ``h @ w_hh`` and the gates; the next layer's input
+    projection is one matrix product over all frames.
 
     ``fused_backward`` (LSTM only): reverse-mode derivatives come from :func:`lstm_layer`'s hand-written
     backward pass (the same derivatives as autodiff to float rounding; a test pins it), which leaves the

@@ -83,10 +83,10 @@ def split_cpu_into_devices(n: int) -> int:
     see :func:`make_train_step`) keeps every core busy in the recurrences: a time step's small matrix product
     runs on one core, so one device leaves the others idle there. Training a step of H 128, K 8, batch 32 on
     2 cores measured 20% faster with 2 devices (benchmarks/README.md; not the `paper` model, whose products
-    already use both cores). Results are the same up to float
-    rounding (the gradient is a mean of per-device means). Only the CPU platform is affected, and it must be
-    called before JAX initialises its backends (before any JAX operation); returns the device count set, or
-    0 when it was too late (JAX keeps its current devices)."""
+    already use both cores). Results are the same up to float rounding (the gradient is a mean of per-device
+    means). Only the CPU platform is affected, and it must be called before JAX initialises its backends
+    (before any JAX operation); returns the device count set, or 0 when it was too late (JAX keeps its
+    current devices)."""
     if n <= 1:
         return 1
     try:  # JAX's own check; once the backends exist, a repeated update of the same value would not raise
