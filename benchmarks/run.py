@@ -24,6 +24,8 @@ from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Children run with huge pages for XLA's buffers (as the ``moglow-jax`` command does) unless --hugepages off.
+CHILD_HUGEPAGES = [True]
 
 
 def machine() -> dict:
@@ -238,7 +240,9 @@ def run_child(preset, what, overrides, **kw) -> dict:
         cmd += ["--set", o]
     for k, v in kw.items():
         cmd += [f"--{k}", str(v)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    from moglow_jax import hugepages
+
+    env = hugepages.environment(dict(os.environ, PYTHONPATH=str(ROOT / "src")), enable=CHILD_HUGEPAGES[0])
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         raise RuntimeError(f"benchmark child failed: {' '.join(cmd)}\n{res.stderr[-3000:]}")
@@ -294,14 +298,21 @@ def main():
     p.add_argument("--sample-batches", default="1,100", help="batches for the sampling benchmark")
     p.add_argument("--devices", default="auto", help="training: CPU devices for data parallelism, as `moglow-jax train "
                    "--cpu-devices` (default auto, the same rule; 1: a single device)")
+    p.add_argument("--hugepages", choices=("on", "off"), default="on",
+                   help="run the workloads with transparent huge pages for XLA's buffers, as `moglow-jax` does "
+                        "(default on; a no-op where unsupported, see moglow_jax.hugepages)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:
         print(json.dumps(child(args)))
         return
+    from moglow_jax import hugepages
     from moglow_jax.models import moglow  # noqa: F401  (fail early on a bad install)
 
-    result = {"machine": machine(), "preset": args.preset, "overrides": args.set,
+    CHILD_HUGEPAGES[0] = args.hugepages == "on"
+    pages = {"requested": args.hugepages, "thp_mode": hugepages.thp_mode(),
+             "applied": hugepages.active(hugepages.environment(enable=CHILD_HUGEPAGES[0]))}
+    result = {"machine": {**machine(), "hugepages": pages}, "preset": args.preset, "overrides": args.set,
               "command": " ".join([Path(sys.executable).name, *sys.argv]), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     result["matmul_f32_gflops"] = run_child(args.preset, "matmul", args.set)["result"]["gflops"]
     whats = ["train", "sample", "stream"] if args.what == "all" else [args.what]

@@ -121,5 +121,14 @@ def main(argv=None) -> int:
         return 2
 
 
+def console_main() -> int:
+    """The ``moglow-jax`` command: first re-executes itself with huge pages for XLA's CPU buffers where the machine
+    supports them (:mod:`moglow_jax.hugepages`; ``MOGLOW_JAX_HUGEPAGES=0`` turns it off), then runs :func:`main`."""
+    from . import hugepages
+
+    hugepages.reexec_with_hugepages()
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())
