@@ -60,7 +60,8 @@ def test_fused_lstm_backward_equals_autodiff(layers, two_biases):
 
 
 def test_moglow_training_gradients_equal_autodiff(monkeypatch):
-    """End to end: the MoGlow loss and its gradients with the fused LSTM backward equal plain autodiff."""
+    """End to end: the MoGlow loss and its gradients with the fused LSTM backward and the hand-written projection
+    gradients equal plain autodiff."""
     with x64_context():
         cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, num_steps=3, hidden=8, dropout=0.5)
         k = jax.random.split(jax.random.PRNGKey(2), 4)
@@ -70,6 +71,8 @@ def test_moglow_training_gradients_equal_autodiff(monkeypatch):
         loss = lambda p: mg.nll(cfg, p, poses, controls, dropout_key=jax.random.PRNGKey(3))
         fused = jax.jit(jax.value_and_grad(loss))(params)
         monkeypatch.setattr(recurrent, "run_sequence", functools.partial(recurrent.run_sequence, fused_backward=False))
+        monkeypatch.setattr(recurrent, "project", jnp.matmul)
+        monkeypatch.setattr(recurrent, "project_data", lambda x, w: jax.lax.stop_gradient(x) @ w)
         auto = jax.jit(jax.value_and_grad(loss))(params)
         np.testing.assert_allclose(fused[0], auto[0], rtol=1e-12)
         assert tree_max_abs_diff(fused[1], auto[1]) < 1e-11
@@ -93,3 +96,44 @@ def test_time_major_layout_is_the_transposed_same_function(kind):
         np.testing.assert_allclose(va, vb, rtol=1e-13)
         np.testing.assert_allclose(ga, gb, rtol=1e-12, atol=1e-14)
         assert float(jnp.max(jnp.abs(ga))) > 1e-3
+
+
+@pytest.mark.parametrize("lead", [(7,), (3, 5), (2, 3, 4)])
+def test_projection_gradients_equal_autodiff(lead):
+    """``project`` and ``project_data`` (the flattened weight gradient) against autodiff of ``x @ w``, float64;
+    ``project_data`` gives ``x`` a zero cotangent, as ``stop_gradient(x) @ w`` does."""
+    with x64_context():
+        k = jax.random.split(jax.random.PRNGKey(5), 3)
+        x = jax.random.normal(k[0], lead + (6,), jnp.float64)
+        w = jax.random.normal(k[1], (6, 10), jnp.float64)
+        target = jax.random.normal(k[2], lead + (10,), jnp.float64)
+        loss = lambda f: jax.value_and_grad(lambda x, w: jnp.sum(jnp.sin(f(x, w)) * target), argnums=(0, 1))(x, w)
+        (v, (dx, dw)), (v_ref, (dx_ref, dw_ref)) = loss(recurrent.project), loss(jnp.matmul)
+        np.testing.assert_allclose(v, v_ref, rtol=1e-14)
+        np.testing.assert_allclose(dx, dx_ref, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(dw, dw_ref, rtol=1e-12, atol=1e-14)
+        assert float(jnp.max(jnp.abs(dx_ref))) > 1e-2 and float(jnp.max(jnp.abs(dw_ref))) > 1e-2
+        (v, (dx, dw)), (v_ref, (dx_ref, dw_ref)) = (loss(recurrent.project_data),
+                                                    loss(lambda x, w: jax.lax.stop_gradient(x) @ w))
+        np.testing.assert_allclose(v, v_ref, rtol=1e-14)
+        np.testing.assert_allclose(dw, dw_ref, rtol=1e-12, atol=1e-14)
+        assert not np.any(np.asarray(dx)) and not np.any(np.asarray(dx_ref))
+
+
+def test_encode_keeps_gradients_through_the_conditioning(monkeypatch):
+    """Only the training loss treats the conditioning as data: ``encode`` (no stop_gradient) still differentiates
+    through the controls and past poses, equal to plain autodiff."""
+    with x64_context():
+        cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, num_steps=2, hidden=8)
+        k = jax.random.split(jax.random.PRNGKey(6), 4)
+        poses = jax.random.normal(k[0], (2, 10, 7), jnp.float64)
+        controls = jax.random.normal(k[1], (2, 10, 3), jnp.float64)
+        params = perturb(mg.init(cfg, k[2], poses, controls, dtype=jnp.float64), k[3], 0.3)
+        f = lambda c: jnp.sum(jnp.sin(mg.encode(cfg, params, poses, c)))
+        got = jax.grad(f)(controls)
+        monkeypatch.setattr(recurrent, "run_sequence", functools.partial(recurrent.run_sequence, fused_backward=False))
+        monkeypatch.setattr(recurrent, "project", jnp.matmul)
+        monkeypatch.setattr(recurrent, "project_data", jnp.matmul)
+        want = jax.grad(f)(controls)
+        np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-13)
+        assert float(jnp.max(jnp.abs(want[:, : cfg.tau + 6]))) > 1e-3

@@ -185,10 +185,14 @@ def conditioning(cfg: MoGlowConfig, poses: Array, controls: Array, global_cond: 
     return jnp.concatenate([past.reshape(b, t, cfg.tau * cfg.pose_dim), ctrl, glob], axis=-1)
 
 
-def _first_projection(cfg: MoGlowConfig, net, z_a: Array, cond: Array) -> Array:
-    """Layer-0 input projection ``concat(z_a, cond) @ w_ih + b_ih`` without building the concatenation."""
+def _first_projection(cfg: MoGlowConfig, net, z_a: Array, cond: Array, cond_is_data: bool = False) -> Array:
+    """Layer-0 input projection ``concat(z_a, cond) @ w_ih + b_ih`` without building the concatenation.
+
+    ``cond_is_data``: ``cond`` takes no gradient (training stops it: controls and past poses are data), so
+    :func:`recurrent.project_data` forms only its weight gradient, never ``g @ w_c^T``."""
     w = net[0]["w_ih"]
-    return z_a @ w[: cfg.split] + cond @ w[cfg.split :] + net[0]["b_ih"]
+    cond_projection = recurrent.project_data if cond_is_data else recurrent.project
+    return recurrent.project(z_a, w[: cfg.split]) + cond_projection(cond, w[cfg.split :]) + net[0]["b_ih"]
 
 
 def init(cfg: MoGlowConfig, key: Array, poses: Array, controls: Array, global_cond=None, dtype=jnp.float32):
@@ -239,10 +243,11 @@ def count_parameters(params) -> int:
 # ---------------------------------------------------------------------------------------- likelihood
 
 
-def _normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array):
+def _normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_data: bool = False):
+    """``cond_is_data``: the caller has stopped ``cond``'s gradient (see :func:`_first_projection`)."""
     if cfg.schedule == "wavefront" and cfg.network != "ff":
         return _normalise_window_wavefront(cfg, params, x, cond)
-    return _normalise_window_sequential(cfg, params, x, cond)
+    return _normalise_window_sequential(cfg, params, x, cond, cond_is_data)
 
 
 def _normalise_window_wavefront(cfg: MoGlowConfig, params, x: Array, cond: Array):
@@ -303,7 +308,7 @@ def _normalise_window_wavefront(cfg: MoGlowConfig, params, x: Array, cond: Array
     return z, jnp.swapaxes(log_det, 0, 1)
 
 
-def _normalise_window_sequential(cfg: MoGlowConfig, params, x: Array, cond: Array):
+def _normalise_window_sequential(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_data: bool = False):
     """All frames of a window through the K steps (scan over steps; each recurrence scans over time).
 
     The K steps work time-major, ``(T, batch, .)`` (every op but the recurrences is per frame), so the
@@ -316,7 +321,8 @@ def _normalise_window_sequential(cfg: MoGlowConfig, params, x: Array, cond: Arra
         x, ld1 = actnorm.inverse(p["actnorm"], x)
         x, ld2 = linear.inverse(p["linear"], x)
         z_a, x_b = x[..., : cfg.split], x[..., cfg.split :]
-        h = recurrent.run_sequence(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond), time_major=True)
+        h = recurrent.run_sequence(cfg.network, p["net"], _first_projection(cfg, p["net"], z_a, cond, cond_is_data),
+                                     time_major=True)
         z_b, ld3 = affine_normalise(x_b, h @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
         return (jnp.concatenate([z_a, z_b], axis=-1), log_det + ld1 + ld2 + ld3), None
 
@@ -346,7 +352,7 @@ def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond
         keep = dropout_mask(cfg, dropout_key, b, n)
     cond = lax.stop_gradient(conditioning(cfg, poses, controls, global_cond, keep))
     x = poses[:, cfg.tau : cfg.tau + t]
-    z, log_det = _normalise_window(cfg, params, x, cond)
+    z, log_det = _normalise_window(cfg, params, x, cond, cond_is_data=True)
     return standard_normal_log_prob(z) + log_det
 
 

@@ -94,6 +94,52 @@ def cell_from_gates(kind: Kind, gx, gh, h, c):
     raise ValueError(kind)
 
 
+def _flat_weight_gradient(x, g):
+    """``sum_rows x^T g`` for ``x (..., in)`` and ``g (..., out)`` as one product on ``(rows, .)`` operands: measured
+    faster than XLA's transpose of the batched contraction, which first copies ``g`` transposed (layer-1 input
+    projection at `paper` shapes, forward and both gradients: 173 against 248 ms)."""
+    return x.reshape(-1, x.shape[-1]).T @ g.reshape(-1, g.shape[-1])
+
+
+@jax.custom_vjp
+def project(x, w):
+    """``x @ w`` over any leading axes; reverse mode gives ``dx = g @ w^T`` and ``dw`` by :func:`_flat_weight_gradient`
+    (the same derivatives as autodiff, to float rounding; a test pins it). No forward-mode rule."""
+    return x @ w
+
+
+def _project_fwd(x, w):
+    return x @ w, (x, w)
+
+
+def _project_bwd(res, g):
+    x, w = res
+    return g @ w.T, _flat_weight_gradient(x, g)
+
+
+project.defvjp(_project_fwd, _project_bwd)
+
+
+@jax.custom_vjp
+def project_data(x, w):
+    """``x @ w`` for data ``x`` that takes no gradient (controls, past poses): reverse mode gives only ``dw`` (by
+    :func:`_flat_weight_gradient`); the cotangent of ``x`` is zero by definition, as if ``x`` were wrapped in
+    ``lax.stop_gradient``, so no ``g @ w^T`` is ever formed. No forward-mode rule."""
+    return x @ w
+
+
+def _project_data_fwd(x, w):
+    return x @ w, (x, w)
+
+
+def _project_data_bwd(res, g):
+    x, w = res
+    return jnp.zeros_like(x), _flat_weight_gradient(x, g)
+
+
+project_data.defvjp(_project_data_fwd, _project_data_bwd)
+
+
 def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True, time_major: bool = False):
     """Hidden layers over a whole sequence, states starting at zero.
 
@@ -103,11 +149,11 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     is one ``lax.scan`` over time whose body is only ``h @ w_hh`` and the gates; the next layer's input
     projection is one matrix product over all frames.
 
-    ``fused_backward`` (LSTM only): reverse-mode derivatives come from :func:`lstm_layer`'s hand-written
-    backward pass (the same derivatives as autodiff to float rounding; a test pins it), which leaves the
-    weight gradient ``sum_t h_{t-1}^T dgates_t`` to one matrix product after the loop instead of
-    accumulating it in every iteration. It has no forward-mode rule (``jax.jvp``/``jacfwd``): pass False
-    for those.
+    ``fused_backward``: reverse-mode derivatives come from :func:`lstm_layer`'s hand-written backward pass
+    (LSTM) and from :func:`project` for the inter-layer projections (the same derivatives as autodiff to float
+    rounding; a test pins it), which leaves the weight gradient ``sum_t h_{t-1}^T dgates_t`` to one matrix
+    product after the loop instead of accumulating it in every iteration. It has no forward-mode rule
+    (``jax.jvp``/``jacfwd``): pass False for those.
     """
     if kind == "ff":
         h = jax.nn.relu(first_projection)
@@ -118,7 +164,7 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     batch = gx.shape[1]
     for layer, p in enumerate(layers_params):
         if layer > 0:
-            gx = h_seq @ p["w_ih"] + p["b_ih"]
+            gx = (project(h_seq, p["w_ih"]) if fused_backward else h_seq @ p["w_ih"]) + p["b_ih"]
         if kind == "lstm" and fused_backward:
             h_seq = lstm_layer(p["w_hh"], gx + p.get("b_hh", 0.0))
             continue
@@ -188,10 +234,8 @@ def _lstm_layer_bwd(residuals, d_hs):
 
     init = (jnp.zeros_like(hs[0]), jnp.zeros_like(hs[0]))
     _, d_gates = lax.scan(body, init, (d_hs, gate_factor, dc_from_dh, forget), reverse=True)
-    # One product for all frames, on flattened (T*batch, .) operands: measured faster than the einsum over
-    # (t, b) (76 against 109 ms at (7000, 512) x (7000, 2048)).
-    d_w = h_prev.reshape(-1, h_prev.shape[-1]).T @ d_gates.reshape(-1, d_gates.shape[-1])
-    return d_w, d_gates
+    # One product for all frames (76 against 109 ms for the einsum over (t, b) at (7000, 512) x (7000, 2048)).
+    return _flat_weight_gradient(h_prev, d_gates), d_gates
 
 
 lstm_layer.defvjp(_lstm_layer_fwd, _lstm_layer_bwd)
