@@ -1,0 +1,107 @@
+"""Paired A/B of the MoGlow training gradient: this tree against another checkout, in one process, alternating.
+
+    git worktree add /tmp/base <commit>
+    python benchmarks/paired_ab.py --baseline-src /tmp/base/src --preset paper --set num_steps=4 --batch 100 --pairs 8
+
+On a shared machine whose speed drifts by up to 2x between minutes, two separate runs cannot resolve a 5%
+change. Here both versions are compiled in the same process and timed call by call, in alternating order
+(ABBA...), so drift hits both alike; the paired ratio (median of new/baseline per pair) is the figure to quote.
+It also prints the largest difference of the loss and of every gradient between the two versions (the same
+function must give the same values to float rounding).
+
+The baseline package is copied to a temporary folder as ``moglow_jax_baseline`` (its imports are relative), so
+the two versions do not collide.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_baseline(src: Path):
+    package = src / "moglow_jax"
+    if not (package / "models" / "moglow.py").is_file():
+        raise SystemExit(f"paired_ab: {package} is not a moglow_jax package (expected {package}/models/moglow.py)")
+    folder = Path(tempfile.mkdtemp(prefix="moglow_baseline_"))
+    shutil.copytree(package, folder / "moglow_jax_baseline")
+    sys.path.insert(0, str(folder))
+    from moglow_jax_baseline.models import moglow as baseline  # noqa: E402
+
+    return baseline
+
+
+def parse_overrides(pairs):
+    out = {}
+    for item in pairs:
+        key, _, value = item.partition("=")
+        if not _:
+            raise SystemExit(f"paired_ab: --set expects key=value, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--baseline-src", required=True, type=Path, help="the src/ folder of the other checkout")
+    p.add_argument("--preset", default="paper")
+    p.add_argument("--set", action="append", default=[], help="model override key=value (hidden=128, ...)")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--frames", type=int, default=70, help="predicted frames per window")
+    p.add_argument("--pairs", type=int, default=20)
+    args = p.parse_args()
+
+    sys.path.insert(0, str(ROOT / "src"))
+    import jax
+    import jax.numpy as jnp
+
+    from moglow_jax.models import moglow as current
+
+    baseline = load_baseline(args.baseline_src)
+    overrides = parse_overrides(args.set)
+    key = jax.random.PRNGKey(0)
+    steps, outputs = {}, {}
+    for name, m in (("baseline", baseline), ("current", current)):
+        cfg = replace(m.preset(args.preset), **overrides)
+        n = args.frames + cfg.tau + cfg.lookahead
+        poses = jax.random.normal(key, (args.batch, n, cfg.pose_dim))
+        controls = jax.random.normal(key, (args.batch, n, cfg.control_dim))
+        params = jax.jit(lambda k, m=m, cfg=cfg: m.init(cfg, k, poses, controls))(key)
+        keep = m.dropout_mask(cfg, key, args.batch, n)
+        grad = jax.jit(jax.value_and_grad(lambda p, x, c, m=m, cfg=cfg, keep=keep: m.nll(cfg, p, x, c, pose_keep=keep)))
+        outputs[name] = jax.block_until_ready(grad(params, poses, controls))
+        steps[name] = (grad, params, poses, controls)
+    (loss_a, grads_a), (loss_b, grads_b) = outputs["baseline"], outputs["current"]
+    grad_diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                    zip(jax.tree_util.tree_leaves(grads_a), jax.tree_util.tree_leaves(grads_b)))
+    times = {"baseline": [], "current": []}
+    for i in range(args.pairs):
+        for name in (("baseline", "current") if i % 2 == 0 else ("current", "baseline")):
+            grad, params, poses, controls = steps[name]
+            t = time.perf_counter()
+            jax.block_until_ready(grad(params, poses, controls))
+            times[name].append(time.perf_counter() - t)
+    ratios = [b / a for a, b in zip(times["baseline"], times["current"])]
+    print(json.dumps({
+        "preset": args.preset, "overrides": args.set, "batch": args.batch, "frames": args.frames, "pairs": args.pairs,
+        "baseline_src": str(args.baseline_src), "loss_difference": float(abs(loss_a - loss_b)),
+        "max_gradient_difference": grad_diff,
+        "baseline_median_s": statistics.median(times["baseline"]), "current_median_s": statistics.median(times["current"]),
+        "paired_ratio_median": statistics.median(ratios), "paired_ratio_p25_p75": statistics.quantiles(ratios, n=4)[::2],
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    main()
