@@ -106,11 +106,15 @@ def reexec_with_hugepages(argv: Sequence[str] | None = None) -> None:
 
     Call it first thing in a program's entry point, before anything allocates much: the process image is
     replaced (same PID, same open files), so nothing done before the call survives. Returns when there is
-    nothing to do (already set, turned off with ``MOGLOW_JAX_HUGEPAGES=0``, or not supported here).
+    nothing to do (already set, turned off with ``MOGLOW_JAX_HUGEPAGES=0``, or not supported here) or when the
+    interpreter cannot be re-executed.
     """
-    if active() or not wanted():
+    if active() or not wanted() or not sys.executable:
         return
     argv = list(sys.orig_argv if argv is None else argv)
     sys.stdout.flush()
     sys.stderr.flush()
-    os.execve(sys.executable, argv, environment())
+    try:
+        os.execve(sys.executable, argv, environment())
+    except OSError:  # an interpreter that cannot be re-executed: go on with the system's pages
+        return
