@@ -137,3 +137,19 @@ def test_encode_keeps_gradients_through_the_conditioning(monkeypatch):
         want = jax.grad(f)(controls)
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-13)
         assert float(jnp.max(jnp.abs(want[:, : cfg.tau + 6]))) > 1e-3
+
+
+@pytest.mark.parametrize("network", ["gru", "ff"])
+def test_gru_and_ff_moglow_keep_forward_mode(network):
+    """Only the LSTM path uses hand-written reverse-mode rules: with a GRU or feed-forward conditioner the MoGlow
+    latent still has a forward-mode Jacobian (jacfwd), equal to the reverse-mode one."""
+    with x64_context():
+        cfg = mg.MoGlowConfig(pose_dim=6, control_dim=2, tau=2, num_steps=2, hidden=5, network=network)
+        k = jax.random.split(jax.random.PRNGKey(7), 4)
+        poses = jax.random.normal(k[0], (1, 6, 6), jnp.float64)
+        controls = jax.random.normal(k[1], (1, 6, 2), jnp.float64)
+        params = perturb(mg.init(cfg, k[2], poses, controls, dtype=jnp.float64), k[3], 0.3)
+        f = lambda c: mg.encode(cfg, params, poses, c).reshape(-1)
+        forward, reverse = jax.jacfwd(f)(controls), jax.jacrev(f)(controls)
+        np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
+        assert float(jnp.max(jnp.abs(forward))) > 1e-3

@@ -188,9 +188,13 @@ def conditioning(cfg: MoGlowConfig, poses: Array, controls: Array, global_cond: 
 def _first_projection(cfg: MoGlowConfig, net, z_a: Array, cond: Array, cond_is_data: bool = False) -> Array:
     """Layer-0 input projection ``concat(z_a, cond) @ w_ih + b_ih`` without building the concatenation.
 
-    ``cond_is_data``: ``cond`` takes no gradient (training stops it: controls and past poses are data), so
-    :func:`recurrent.project_data` forms only its weight gradient, never ``g @ w_c^T``."""
+    For the LSTM (whose layer has a hand-written backward and so no forward mode anyway) the products take
+    :func:`recurrent.project`'s reverse-mode rule; ``cond_is_data``: ``cond`` takes no gradient (training stops
+    it: controls and past poses are data), so :func:`recurrent.project_data` forms only its weight gradient,
+    never ``g @ w_c^T``. The GRU and feed-forward networks keep plain products (forward mode works for them)."""
     w = net[0]["w_ih"]
+    if cfg.network != "lstm":
+        return z_a @ w[: cfg.split] + cond @ w[cfg.split :] + net[0]["b_ih"]
     cond_projection = recurrent.project_data if cond_is_data else recurrent.project
     return recurrent.project(z_a, w[: cfg.split]) + cond_projection(cond, w[cfg.split :]) + net[0]["b_ih"]
 

@@ -149,8 +149,8 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     is one ``lax.scan`` over time whose body is only ``h @ w_hh`` and the gates; the next layer's input
     projection is one matrix product over all frames.
 
-    ``fused_backward``: reverse-mode derivatives come from :func:`lstm_layer`'s hand-written backward pass
-    (LSTM) and from :func:`project` for the inter-layer projections (the same derivatives as autodiff to float
+    ``fused_backward`` (LSTM only): reverse-mode derivatives come from :func:`lstm_layer`'s hand-written backward
+    pass and from :func:`project` for the inter-layer projections (the same derivatives as autodiff to float
     rounding; a test pins it), which leaves the weight gradient ``sum_t h_{t-1}^T dgates_t`` to one matrix
     product after the loop instead of accumulating it in every iteration. It has no forward-mode rule
     (``jax.jvp``/``jacfwd``): pass False for those.
@@ -164,7 +164,7 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     batch = gx.shape[1]
     for layer, p in enumerate(layers_params):
         if layer > 0:
-            gx = (project(h_seq, p["w_ih"]) if fused_backward else h_seq @ p["w_ih"]) + p["b_ih"]
+            gx = (project(h_seq, p["w_ih"]) if kind == "lstm" and fused_backward else h_seq @ p["w_ih"]) + p["b_ih"]
         if kind == "lstm" and fused_backward:
             h_seq = lstm_layer(p["w_hh"], gx + p.get("b_hh", 0.0))
             continue
