@@ -24,8 +24,6 @@ from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Children run with huge pages for XLA's buffers (as the ``moglow-jax`` command does) unless --hugepages off.
-CHILD_HUGEPAGES = [True]
 
 
 def machine() -> dict:
@@ -108,14 +106,10 @@ def model_cfg(preset: str, overrides: list[str]):
 def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     import jax
     import jax.numpy as jnp
-    import numpy as np
-    from jax.sharding import NamedSharding
-    from jax.sharding import PartitionSpec as P
-
     from moglow_jax.models import moglow
     from moglow_jax.training.config import TrainConfig
     from moglow_jax.training.optim import make_optimizer
-    from moglow_jax.training.trainer import make_train_step
+    from moglow_jax.training.trainer import data_parallel_step, make_train_step
 
     n = frames + cfg.tau + cfg.lookahead
     key = jax.random.PRNGKey(0)
@@ -128,10 +122,8 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     b = {"poses": poses, "controls": controls}
     devices = jax.devices()
     if len(devices) > 1:  # as the trainer does: replicated state, the batch split over the devices
-        mesh = jax.sharding.Mesh(np.array(devices), ("data",))
-        rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+        step, rep, split = data_parallel_step(tc, opt, devices)
         state, b = jax.device_put(state, rep), jax.device_put(b, split)
-        step = jax.jit(make_train_step(tc, opt, mesh), donate_argnums=0, out_shardings=(rep, rep, rep))
     else:
         step = jax.jit(make_train_step(tc, opt), donate_argnums=0)
     t = time.perf_counter()
@@ -234,7 +226,9 @@ def child(args) -> dict:
     return out
 
 
-def run_child(preset, what, overrides, **kw) -> dict:
+def run_child(preset, what, overrides, hugepages_on: bool = True, **kw) -> dict:
+    """One workload in a fresh subprocess; ``hugepages_on``: with huge pages for XLA's buffers, as the
+    ``moglow-jax`` command runs (see :mod:`moglow_jax.hugepages`)."""
     cmd = [sys.executable, __file__, "--child", "--preset", preset, "--what", what]
     for o in overrides:
         cmd += ["--set", o]
@@ -242,7 +236,7 @@ def run_child(preset, what, overrides, **kw) -> dict:
         cmd += [f"--{k}", str(v)]
     from moglow_jax import hugepages
 
-    env = hugepages.environment(dict(os.environ, PYTHONPATH=str(ROOT / "src")), enable=CHILD_HUGEPAGES[0])
+    env = hugepages.environment(dict(os.environ, PYTHONPATH=str(ROOT / "src")), enable=hugepages_on)
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         raise RuntimeError(f"benchmark child failed: {' '.join(cmd)}\n{res.stderr[-3000:]}")
@@ -251,14 +245,17 @@ def run_child(preset, what, overrides, **kw) -> dict:
     return result
 
 
-def scaling(preset, overrides, repeats, devices="auto") -> dict:
+def scaling(preset, overrides, repeats, devices="auto", hugepages_on: bool = True) -> dict:
     rows = {"window": [], "batch": [], "num_steps": []}
     for frames in (35, 70, 140):
-        rows["window"].append(run_child(preset, "train", overrides, batch=32, frames=frames, repeats=repeats, devices=devices))
+        rows["window"].append(run_child(preset, "train", overrides, batch=32, frames=frames, repeats=repeats, devices=devices,
+                                        hugepages_on=hugepages_on))
     for batch in (16, 32, 100):
-        rows["batch"].append(run_child(preset, "train", overrides, batch=batch, frames=70, repeats=repeats, devices=devices))
+        rows["batch"].append(run_child(preset, "train", overrides, batch=batch, frames=70, repeats=repeats, devices=devices,
+                                        hugepages_on=hugepages_on))
     for k in (4, 8, 16):
-        rows["num_steps"].append(run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, repeats=repeats, devices=devices))
+        rows["num_steps"].append(run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, repeats=repeats, devices=devices,
+                                        hugepages_on=hugepages_on))
     return rows
 
 
@@ -309,27 +306,27 @@ def main():
     from moglow_jax import hugepages
     from moglow_jax.models import moglow  # noqa: F401  (fail early on a bad install)
 
-    CHILD_HUGEPAGES[0] = args.hugepages == "on"
+    pages_on = args.hugepages == "on"
     pages = {"requested": args.hugepages, "thp_mode": hugepages.thp_mode(),
-             "applied": hugepages.active(hugepages.environment(enable=CHILD_HUGEPAGES[0]))}
+             "applied": hugepages.active(hugepages.environment(enable=pages_on))}
     result = {"machine": {**machine(), "hugepages": pages}, "preset": args.preset, "overrides": args.set,
               "command": " ".join([Path(sys.executable).name, *sys.argv]), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
-    result["matmul_f32_gflops"] = run_child(args.preset, "matmul", args.set)["result"]["gflops"]
+    result["matmul_f32_gflops"] = run_child(args.preset, "matmul", args.set, pages_on)["result"]["gflops"]
     whats = ["train", "sample", "stream"] if args.what == "all" else [args.what]
     for what in whats:
         if what == "train":
-            result["train"] = run_child(args.preset, "train", args.set, batch=args.batch, frames=args.frames, repeats=args.repeats,
+            result["train"] = run_child(args.preset, "train", args.set, pages_on, batch=args.batch, frames=args.frames, repeats=args.repeats,
                                         devices=args.devices)
             r = result["train"]["result"]
             r["utilisation_of_matmul_peak"] = r["achieved_gflops"] / result["matmul_f32_gflops"]
         elif what == "sample":
             frames = max(args.frames, 200)
-            result["sample"] = [run_child(args.preset, "sample", args.set, batch=int(b), frames=frames, repeats=max(2, args.repeats // 3))
+            result["sample"] = [run_child(args.preset, "sample", args.set, pages_on, batch=int(b), frames=frames, repeats=max(2, args.repeats // 3))
                                 for b in args.sample_batches.split(",")]
         elif what == "stream":
-            result["stream"] = run_child(args.preset, "stream", args.set, calls=args.calls)
+            result["stream"] = run_child(args.preset, "stream", args.set, pages_on, calls=args.calls)
         elif what == "scaling":
-            result["scaling"] = scaling(args.preset, args.set, max(3, args.repeats // 2), args.devices)
+            result["scaling"] = scaling(args.preset, args.set, max(3, args.repeats // 2), args.devices, pages_on)
             if args.out:
                 plot_scaling(result["scaling"], Path(args.out).with_suffix(".png"))
     text = json.dumps(result, indent=2)

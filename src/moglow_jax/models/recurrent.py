@@ -128,16 +128,12 @@ def project_data(x, w):
     return x @ w
 
 
-def _project_data_fwd(x, w):
-    return x @ w, (x, w)
-
-
 def _project_data_bwd(res, g):
     x, w = res
     return jnp.zeros_like(x), _flat_weight_gradient(x, g)
 
 
-project_data.defvjp(_project_data_fwd, _project_data_bwd)
+project_data.defvjp(_project_fwd, _project_data_bwd)  # the same forward rule as project
 
 
 def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True, time_major: bool = False):

@@ -140,6 +140,15 @@ def _model_batch(cfg: TrainConfig, raw: dict) -> dict:
 # ------------------------------------------------------------------------------------------ steps
 
 
+def data_parallel_step(cfg: TrainConfig, optimizer, devices):
+    """The jitted :func:`make_train_step` over a one-axis mesh of ``devices``: state replicated, every batch
+    split along its first axis, the state argument donated. Returns ``(step, replicated, data_sharding)``."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("data",))
+    replicated, data_sharding = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    step = jax.jit(make_train_step(cfg, optimizer, mesh), donate_argnums=0, out_shardings=(replicated, replicated, replicated))
+    return step, replicated, data_sharding
+
+
 def make_train_step(cfg: TrainConfig, optimizer, mesh=None):
     """``(state, batch) -> (state, loss, finite)``. With a mesh, each device computes the loss and gradient
     of its slice of the batch (``shard_map``) and one ``pmean`` combines them: collectives stay outside the
@@ -312,15 +321,14 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     devices = jax.devices()
     if cfg.batch_size % len(devices):
         raise TrainingError(f"batch_size {cfg.batch_size} must divide evenly over {len(devices)} devices")
-    mesh = jax.sharding.Mesh(np.array(devices), ("data",))
-    replicated, data_sharding = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    optimizer = make_optimizer(cfg.peak_lr, cfg.warmup, cfg.floor_lr, cfg.clip_value, cfg.clip_norm)
+    step_fn, replicated, data_sharding = data_parallel_step(cfg, optimizer, devices)
 
     def global_batch(raw):
         local = _model_batch(cfg, raw)
         return {k: jax.make_array_from_process_local_data(data_sharding, v) for k, v in local.items()}
 
     spec = registry.spec(cfg.model_type)
-    optimizer = make_optimizer(cfg.peak_lr, cfg.warmup, cfg.floor_lr, cfg.clip_value, cfg.clip_norm)
     key = jax.random.PRNGKey(cfg.seed)
     init_batch = _model_batch(cfg, sampler.batch(-1, whole=True))  # the same on every process
     params = jax.jit(lambda k, b: spec.init(cfg.model, k, b))(jax.random.fold_in(key, 1), init_batch)
@@ -331,7 +339,6 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
         state = jax.device_put(restore_latest(run_dir, state), replicated)
     import orbax.checkpoint as ocp
 
-    step_fn = jax.jit(make_train_step(cfg, optimizer, mesh), donate_argnums=0, out_shardings=(replicated, replicated, replicated))
     eval_fn = make_eval(cfg)
 
     stop = {"signal": None}
