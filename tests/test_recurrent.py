@@ -38,43 +38,30 @@ def test_lstm_cell_equals_textbook_cell():
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
 
 
-@pytest.mark.parametrize("factors_in_loop", [False, True])
-@pytest.mark.parametrize("layers,two_biases,pair,frames", [(1, True, False, 11), (2, True, False, 11), (2, False, False, 11),
-                                                           (2, True, True, 11), (2, False, True, 11), (2, True, True, 1),
-                                                           (2, True, True, 2)])
-def test_fused_lstm_backward_equals_autodiff(monkeypatch, layers, two_biases, pair, frames, factors_in_loop):
+@pytest.mark.parametrize("layers,two_biases", [(1, True), (2, True), (2, False)])
+def test_fused_lstm_backward_equals_autodiff(layers, two_biases):
     """Loss and every gradient (weights, biases, the input projection) of the hand-written backward pass
-    equal plain autodiff through the scanned cells, in float64 (1e-12 relative); ``pair``: both layers' forward in
-    one time loop (:func:`recurrent.lstm_pair`, also at 1 and 2 frames, where its peeled first and last frames meet);
-    ``factors_in_loop``: the backward loop's gate factors formed inside the loop (the path of large layers)."""
-    monkeypatch.setattr(recurrent, "BACKWARD_FACTORS_IN_LOOP_MIN_BATCH_HIDDEN", 0 if factors_in_loop else 10**9)
+    equal plain autodiff through the scanned cells, in float64 (1e-12 relative)."""
     with x64_context():
         k = jax.random.split(jax.random.PRNGKey(1), 3)
         net = recurrent.init_network(k[0], "lstm", 9, 8, layers, two_biases, jnp.float64)
-        gx = 2.0 * jax.random.normal(k[1], (3, frames, 32), jnp.float64)
-        target = jax.random.normal(k[2], (3, frames, 8), jnp.float64)
+        gx = 2.0 * jax.random.normal(k[1], (3, 11, 32), jnp.float64)
+        target = jax.random.normal(k[2], (3, 11, 8), jnp.float64)
 
         @functools.partial(jax.jit, static_argnums=2)
         def loss_and_grads(net, gx, fused):
-            f = lambda n, g: jnp.sum(jnp.sin(3.0 * recurrent.run_sequence("lstm", n, g, fused, pair_forward=pair)) * target)
+            f = lambda n, g: jnp.sum(jnp.sin(3.0 * recurrent.run_sequence("lstm", n, g, fused)) * target)
             return jax.value_and_grad(f, argnums=(0, 1))(net, gx)
 
-        if pair:  # the pair path is really taken
-            assert "lstm_pair" in str(jax.make_jaxpr(lambda g: recurrent.run_sequence("lstm", net, g, pair_forward=True))(gx))
         (l_fused, g_fused), (l_auto, g_auto) = loss_and_grads(net, gx, True), loss_and_grads(net, gx, False)
         np.testing.assert_allclose(l_fused, l_auto, rtol=1e-12)
         for a, b in zip(jax.tree_util.tree_leaves(g_fused), jax.tree_util.tree_leaves(g_auto)):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
 
 
-@pytest.mark.parametrize("large_layer_paths", [True, False])
-def test_moglow_training_gradients_equal_autodiff(monkeypatch, large_layer_paths):
+def test_moglow_training_gradients_equal_autodiff(monkeypatch):
     """End to end: the MoGlow loss and its gradients with the fused LSTM backward and the hand-written projection
-    gradients equal plain autodiff, on the paths that large batches and layers take (both LSTM layers' forward in
-    one loop, backward gate factors formed in the loop) and on the small ones."""
-    pair_min_batch = 1 if large_layer_paths else 10**9
-    monkeypatch.setattr(recurrent, "LSTM_PAIR_MIN_BATCH", pair_min_batch)
-    monkeypatch.setattr(recurrent, "BACKWARD_FACTORS_IN_LOOP_MIN_BATCH_HIDDEN", 0 if large_layer_paths else 10**9)
+    gradients equal plain autodiff."""
     with x64_context():
         cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, num_steps=3, hidden=8, dropout=0.5)
         k = jax.random.split(jax.random.PRNGKey(2), 4)
@@ -83,8 +70,6 @@ def test_moglow_training_gradients_equal_autodiff(monkeypatch, large_layer_paths
         params = perturb(mg.init(cfg, k[2], poses, controls, dtype=jnp.float64), k[3], 0.3)
         loss = lambda p: mg.nll(cfg, p, poses, controls, dropout_key=jax.random.PRNGKey(3))
         fused = jax.jit(jax.value_and_grad(loss))(params)
-        pairs = str(jax.make_jaxpr(loss)(params)).count("lstm_pair")
-        assert (pairs > 0) == (pair_min_batch == 1)
         monkeypatch.setattr(recurrent, "run_sequence", functools.partial(recurrent.run_sequence, fused_backward=False))
         monkeypatch.setattr(recurrent, "project", jnp.matmul)
         monkeypatch.setattr(recurrent, "project_data", lambda x, w: jax.lax.stop_gradient(x) @ w)

@@ -136,15 +136,7 @@ def _project_data_bwd(res, g):
 project_data.defvjp(_project_fwd, _project_data_bwd)  # the same forward rule as project
 
 
-#: From this batch (per device) up, a 2-layer LSTM's forward pass runs both layers in one time loop
-#: (:func:`lstm_pair`). Forward of the two layers, `paper` H 512, 70 frames, against two loops and the inter-layer
-#: product between them: 0.84x the time at batch 100, 0.82x at 128, 0.92-0.94x at 64-80; but 1.07-1.13x at batch 50,
-#: neutral at 32 and 1.3-1.6x at batch 16 (H 128 or 512) on the 2-core CPU (benchmarks/README.md).
-LSTM_PAIR_MIN_BATCH = 64
-
-
-def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True, time_major: bool = False,
-                 pair_forward: bool | None = None):
+def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bool = True, time_major: bool = False):
     """Hidden layers over a whole sequence, states starting at zero.
 
     ``first_projection``: ``(batch, T, G*H)`` (already ``x @ w_ih + b_ih`` for layer 0), or ``(T, batch, G*H)``
@@ -158,9 +150,6 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     rounding; a test pins it), which leaves the weight gradient ``sum_t h_{t-1}^T dgates_t`` to one matrix
     product after the loop instead of accumulating it in every iteration. It has no forward-mode rule
     (``jax.jvp``/``jacfwd``): pass False for those.
-
-    ``pair_forward`` (fused 2-layer LSTM only): run both layers' forward in one time loop (:func:`lstm_pair`, the
-    same function); ``None`` chooses it when the batch is at least ``LSTM_PAIR_MIN_BATCH`` (measured faster there).
     """
     if kind == "ff":
         h = jax.nn.relu(first_projection)
@@ -169,12 +158,6 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     gx = first_projection if time_major else jnp.swapaxes(first_projection, 0, 1)  # (T, batch, G*H)
     hidden = layers_params[0]["w_hh"].shape[0]
     batch = gx.shape[1]
-    if pair_forward is None:
-        pair_forward = batch >= LSTM_PAIR_MIN_BATCH
-    if kind == "lstm" and fused_backward and pair_forward and len(layers_params) == 2:
-        p0, p1 = layers_params
-        h_seq = lstm_pair(p0["w_hh"], p1["w_ih"], p1["b_ih"] + p1.get("b_hh", 0.0), p1["w_hh"], gx + p0.get("b_hh", 0.0))
-        return h_seq if time_major else jnp.swapaxes(h_seq, 0, 1)
     for layer, p in enumerate(layers_params):
         if layer > 0:
             gx = (project(h_seq, p["w_ih"]) if kind == "lstm" and fused_backward else h_seq @ p["w_ih"]) + p["b_ih"]
@@ -218,21 +201,11 @@ def _lstm_layer_fwd(w_hh, gates_in):
     return hs, (w_hh, hs, cs, acts)
 
 
-#: From this ``batch * hidden`` up, the LSTM backward loop forms the gate factors from the stored activations
-#: itself (they are in cache there) instead of reading them from arrays made for all frames before the loop:
-#: one layer's backward, 70 frames, on the 2-core CPU: 0.78-0.91x the time at H 512 batch 32-100 and H 256 batch
-#: 100, but 1.1-1.3x at H 128 (any batch) and H 256 batch 32, and neutral at H 512 batch 16 (benchmarks/README.md).
-BACKWARD_FACTORS_IN_LOOP_MIN_BATCH_HIDDEN = 16_384
-
-
 def _lstm_layer_bwd(residuals, d_hs):
     w_hh, hs, cs, acts = residuals
     zero = jnp.zeros_like(hs[:1])
     c_prev = jnp.concatenate([zero, cs[:-1]], axis=0)
     h_prev = jnp.concatenate([zero, hs[:-1]], axis=0)
-    if hs.shape[1] * hs.shape[2] >= BACKWARD_FACTORS_IN_LOOP_MIN_BATCH_HIDDEN:
-        d_gates = _lstm_backward_loop_from_activations(w_hh, d_hs, acts, cs, c_prev)
-        return _flat_weight_gradient(h_prev, d_gates), d_gates
     # Everything that does not depend on the incoming derivatives is computed for all frames at once,
     # outside the loop, so the loop body is two multiply-adds, one product with w_hh^T and the carry.
     # With s = (1 + t) / 2 for t = tanh(v / 2): ds/dv = (1 - t^2) / 4.
@@ -261,84 +234,7 @@ def _lstm_layer_bwd(residuals, d_hs):
     return _flat_weight_gradient(h_prev, d_gates), d_gates
 
 
-def _lstm_backward_loop_from_activations(w_hh, d_hs, acts, cs, c_prev):
-    """The gate pre-activation derivatives ``(T, batch, 4H)`` of :func:`_lstm_layer_bwd`, with every factor formed
-    inside the loop from frame t's stored activations (the same formulas as the all-frames version)."""
-    w_t = w_hh.T
-
-    def body(carry, xs):
-        dh_next, dc_next = carry
-        dh_out, a, c, c_before = xs
-        ti, tf, tg, to = jnp.split(a, 4, axis=-1)
-        tc = jnp.tanh(c)
-        dh = dh_out + dh_next
-        dc = dh * (0.5 * (1.0 + to) * (1.0 - tc * tc)) + dc_next
-        d_pre = jnp.concatenate([dc * (tg * 0.25 * (1.0 - ti * ti)), dc * (c_before * 0.25 * (1.0 - tf * tf)),
-                                 dc * (0.5 * (1.0 + ti) * (1.0 - tg * tg)), dh * (tc * 0.25 * (1.0 - to * to))], axis=-1)
-        return (d_pre @ w_t, dc * (0.5 * (1.0 + tf))), d_pre
-
-    init = (jnp.zeros_like(d_hs[0]), jnp.zeros_like(d_hs[0]))
-    return lax.scan(body, init, (d_hs, acts, cs, c_prev), reverse=True)[1]
-
-
 lstm_layer.defvjp(_lstm_layer_fwd, _lstm_layer_bwd)
-
-
-def _lstm_pair_forward(w_hh0, w_ih1, b1, w_hh1, gates_in0):
-    """Both layers' ``(hs, cs, acts)`` (as :func:`_lstm_forward_scan` gives them) from one time loop: iteration ``t``
-    runs layer 0 on frame ``t`` and layer 1 on frame ``t - 1``, whose two products that read ``h0_{t-1}``
-    (``@ w_hh0`` and ``@ w_ih1``) are one product with the weights side by side. The outputs are written in place
-    into buffers carried through the loop; frame 0 of layer 0 and frame ``T - 1`` of layer 1 are peeled off."""
-    t_len, batch, g = gates_in0.shape
-    hidden = w_hh0.shape[0]
-    zero = jnp.zeros((batch, hidden), gates_in0.dtype)
-    w_both = jnp.concatenate([w_hh0, w_ih1], axis=1)  # (H, 8H)
-
-    def put(buffers, t, values):
-        return tuple(lax.dynamic_update_index_in_dim(b, v, t, 0) for b, v in zip(buffers, values))
-
-    empty = lambda width: jnp.zeros((t_len, batch, width), gates_in0.dtype)
-    h0, c0, a0 = _lstm_cell(gates_in0[0], zero)
-    out0 = put((empty(hidden), empty(hidden), empty(g)), 0, (h0, c0, a0))
-    out1 = (empty(hidden), empty(hidden), empty(g))
-
-    def body(t, carry):
-        h0, c0, h1, c1, out0, out1 = carry
-        both = h0 @ w_both  # h0 is h0_{t-1}
-        new_h0, new_c0, a0 = _lstm_cell(lax.dynamic_index_in_dim(gates_in0, t, 0, keepdims=False) + both[:, :g], c0)
-        new_h1, new_c1, a1 = _lstm_cell(both[:, g:] + b1 + h1 @ w_hh1, c1)
-        return new_h0, new_c0, new_h1, new_c1, put(out0, t, (new_h0, new_c0, a0)), put(out1, t - 1, (new_h1, new_c1, a1))
-
-    h0, c0, h1, c1, out0, out1 = lax.fori_loop(1, t_len, body, (h0, c0, zero, zero, out0, out1))
-    h1, c1, a1 = _lstm_cell(h0 @ w_ih1 + b1 + h1 @ w_hh1, c1)
-    return out0, put(out1, t_len - 1, (h1, c1, a1))
-
-
-@jax.custom_vjp
-def lstm_pair(w_hh0, w_ih1, b1, w_hh1, gates_in0):
-    """Two stacked LSTM layers over time, states starting at zero: the top layer's ``h_t``, ``(T, batch, H)``; the
-    same function as ``lstm_layer(w_hh1, project(lstm_layer(w_hh0, gates_in0), w_ih1) + b1)``.
-
-    ``gates_in0``: layer 0's ``(T, batch, 4H)`` input projection with both its biases; ``b1``: layer 1's two biases
-    summed. The forward pass is one time loop for both layers (:func:`_lstm_pair_forward`); the backward pass is
-    :func:`lstm_layer`'s for layer 1, the inter-layer product's, then layer 0's (so the same arithmetic)."""
-    return _lstm_pair_forward(w_hh0, w_ih1, b1, w_hh1, gates_in0)[1][0]
-
-
-def _lstm_pair_fwd(w_hh0, w_ih1, b1, w_hh1, gates_in0):
-    (hs0, cs0, acts0), (hs1, cs1, acts1) = _lstm_pair_forward(w_hh0, w_ih1, b1, w_hh1, gates_in0)
-    return hs1, (w_hh0, w_ih1, w_hh1, hs0, cs0, acts0, hs1, cs1, acts1)
-
-
-def _lstm_pair_bwd(residuals, d_hs1):
-    w_hh0, w_ih1, w_hh1, hs0, cs0, acts0, hs1, cs1, acts1 = residuals
-    d_w_hh1, d_gates1 = _lstm_layer_bwd((w_hh1, hs1, cs1, acts1), d_hs1)
-    d_hs0, d_w_ih1 = _project_bwd((hs0, w_ih1), d_gates1)
-    d_w_hh0, d_gates0 = _lstm_layer_bwd((w_hh0, hs0, cs0, acts0), d_hs0)
-    return d_w_hh0, d_w_ih1, jnp.sum(d_gates1, axis=(0, 1)), d_w_hh1, d_gates0
-
-
-lstm_pair.defvjp(_lstm_pair_fwd, _lstm_pair_bwd)
 
 
 def run_step(kind: Kind, layers_params, first_projection, state):
