@@ -53,6 +53,24 @@ def timed(fn, *args, repeats: int):
     return out
 
 
+class CpuUsage:
+    """Process CPU time and page faults over a timed loop (``resource.getrusage``, all threads): per call, and how
+    many cores were busy on average (user + system CPU time over wall time; thread pools that spin count as busy)."""
+
+    def __enter__(self):
+        self.start, self.t = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        end, wall = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter() - self.t
+        self.user, self.system = end.ru_utime - self.start.ru_utime, end.ru_stime - self.start.ru_stime
+        self.faults, self.wall = end.ru_minflt - self.start.ru_minflt, wall
+
+    def per_call(self, calls: int) -> dict:
+        return {"cpu_user_s_per_call": self.user / calls, "cpu_system_s_per_call": self.system / calls,
+                "minor_page_faults_per_call": self.faults / calls, "cores_busy": (self.user + self.system) / self.wall}
+
+
 def summary(ts):
     ts = sorted(ts)
     q = lambda p: ts[min(len(ts) - 1, int(round(p * (len(ts) - 1))))]
@@ -135,14 +153,16 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     state, loss, _ = compiled(state, b)  # warm-up
     jax.block_until_ready(loss)
     ts = []
-    for _ in range(steps):
-        t = time.perf_counter()
-        state, loss, _ = compiled(state, b)
-        jax.block_until_ready(loss)
-        ts.append(time.perf_counter() - t)
+    with CpuUsage() as usage:
+        for _ in range(steps):
+            t = time.perf_counter()
+            state, loss, _ = compiled(state, b)
+            jax.block_until_ready(loss)
+            ts.append(time.perf_counter() - t)
     s = summary(ts)
     fpf = train_flops_per_frame(cfg)
     return {"batch": batch, "frames": frames, "devices": len(devices), "lower_s": t_lower, "compile_s": t_compile, **s,
+            **usage.per_call(steps),
             "frames_per_s": batch * frames / s["median_s"], "train_flops_per_frame": fpf,
             "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
 
@@ -162,9 +182,11 @@ def bench_sample(cfg, batch: int, frames: int, repeats: int) -> dict:
     compiled = fn.lower(params, key, controls, poses[:, : cfg.tau]).compile()
     t_compile = time.perf_counter() - t
     jax.block_until_ready(compiled(params, key, controls, poses[:, : cfg.tau]))
-    s = summary(timed(compiled, params, key, controls, poses[:, : cfg.tau], repeats=repeats))
+    with CpuUsage() as usage:
+        s = summary(timed(compiled, params, key, controls, poses[:, : cfg.tau], repeats=repeats))
     fpf = flops_per_frame(cfg)
-    return {"batch": batch, "frames": frames, "compile_s": t_compile, **s, "frames_per_s": batch * frames / s["median_s"],
+    return {"batch": batch, "frames": frames, "compile_s": t_compile, **s, **usage.per_call(repeats),
+            "frames_per_s": batch * frames / s["median_s"],
             "ms_per_frame_step": 1000 * s["median_s"] / frames, "flops_per_frame": fpf,
             "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
 
@@ -192,13 +214,14 @@ def bench_stream(cfg, calls: int) -> dict:
         pose, state = compiled(params, state, control, keys[i], plan)
     jax.block_until_ready(pose)
     ts = []
-    for i in range(calls):
-        t = time.perf_counter()
-        pose, state = compiled(params, state, control, keys[5 + i], plan)
-        jax.block_until_ready(pose)
-        ts.append(time.perf_counter() - t)
+    with CpuUsage() as usage:
+        for i in range(calls):
+            t = time.perf_counter()
+            pose, state = compiled(params, state, control, keys[5 + i], plan)
+            jax.block_until_ready(pose)
+            ts.append(time.perf_counter() - t)
     s = summary(ts)
-    return {"compile_s": t_compile, **s, "median_ms": 1000 * s["median_s"], "p99_ms": 1000 * s["p99_s"]}
+    return {"compile_s": t_compile, **s, **usage.per_call(calls), "median_ms": 1000 * s["median_s"], "p99_ms": 1000 * s["p99_s"]}
 
 
 def child(args) -> dict:
