@@ -100,6 +100,7 @@ def main():
         "max_gradient_difference": grad_diff,
         "baseline_median_s": statistics.median(times["baseline"]), "current_median_s": statistics.median(times["current"]),
         "paired_ratio_median": statistics.median(ratios), "paired_ratio_p25_p75": statistics.quantiles(ratios, n=4)[::2],
+        "baseline_s": times["baseline"], "current_s": times["current"],  # call by call, in the order of the pairs
     }, indent=2))
 
 
