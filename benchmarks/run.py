@@ -269,17 +269,13 @@ def run_child(preset, what, overrides, hugepages_on: bool = True, **kw) -> dict:
 
 
 def scaling(preset, overrides, repeats, devices="auto", hugepages_on: bool = True) -> dict:
-    rows = {"window": [], "batch": [], "num_steps": []}
-    for frames in (35, 70, 140):
-        rows["window"].append(run_child(preset, "train", overrides, batch=32, frames=frames, repeats=repeats, devices=devices,
-                                        hugepages_on=hugepages_on))
-    for batch in (16, 32, 100):
-        rows["batch"].append(run_child(preset, "train", overrides, batch=batch, frames=70, repeats=repeats, devices=devices,
-                                        hugepages_on=hugepages_on))
-    for k in (4, 8, 16):
-        rows["num_steps"].append(run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, repeats=repeats, devices=devices,
-                                        hugepages_on=hugepages_on))
-    return rows
+    common = {"repeats": repeats, "devices": devices, "hugepages_on": hugepages_on}
+    return {
+        "window": [run_child(preset, "train", overrides, batch=32, frames=f, **common) for f in (35, 70, 140)],
+        "batch": [run_child(preset, "train", overrides, batch=b, frames=70, **common) for b in (16, 32, 100)],
+        "num_steps": [run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, **common)
+                      for k in (4, 8, 16)],
+    }
 
 
 def plot_scaling(rows: dict, path: Path) -> None:

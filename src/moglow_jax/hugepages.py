@@ -65,20 +65,25 @@ def supported(mode: str | None = None, glibc: tuple[int, int] | None = None, sys
     return glibc is not None and glibc >= (2, 35) and mode in ("always", "madvise")
 
 
+def _entries(tunables: str | None) -> list[tuple[str, str, str]]:
+    """The non-empty ``name=value`` entries of a ``GLIBC_TUNABLES`` string as ``(entry, name, value)``."""
+    return [(e, *e.split("=", 1)) if "=" in e else (e, e, "") for e in (tunables or "").split(":") if e]
+
+
 def with_tunable(tunables: str | None) -> str:
     """``GLIBC_TUNABLES`` with ``glibc.malloc.hugetlb=1`` added; an explicit ``glibc.malloc.hugetlb`` setting
     already there (any value) is kept, as are all other tunables."""
-    entries = [e for e in (tunables or "").split(":") if e]
-    if any(e.split("=", 1)[0] == TUNABLE for e in entries):
-        return ":".join(entries)
-    return ":".join([*entries, f"{TUNABLE}=1"])
+    entries = _entries(tunables)
+    kept = [e for e, _, _ in entries]
+    if any(name == TUNABLE for _, name, _ in entries):
+        return ":".join(kept)
+    return ":".join([*kept, f"{TUNABLE}=1"])
 
 
 def active(environ: Mapping[str, str] | None = None) -> bool:
     """Whether ``environ`` (default: this process's) asks glibc for huge pages."""
     environ = os.environ if environ is None else environ
-    entries = environ.get("GLIBC_TUNABLES", "").split(":")
-    return any(e.split("=", 1)[0] == TUNABLE and e.split("=", 1)[-1] not in ("", "0") for e in entries)
+    return any(name == TUNABLE and value not in ("", "0") for _, name, value in _entries(environ.get("GLIBC_TUNABLES")))
 
 
 def wanted(environ: Mapping[str, str] | None = None) -> bool:
@@ -93,7 +98,7 @@ def environment(environ: Mapping[str, str] | None = None, enable: bool = True) -
     if enable and wanted(env):
         env["GLIBC_TUNABLES"] = with_tunable(env.get("GLIBC_TUNABLES"))
     elif not enable and "GLIBC_TUNABLES" in env:
-        kept = [e for e in env["GLIBC_TUNABLES"].split(":") if e and e.split("=", 1)[0] != TUNABLE]
+        kept = [e for e, name, _ in _entries(env["GLIBC_TUNABLES"]) if name != TUNABLE]
         if kept:
             env["GLIBC_TUNABLES"] = ":".join(kept)
         else:

@@ -158,10 +158,11 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     gx = first_projection if time_major else jnp.swapaxes(first_projection, 0, 1)  # (T, batch, G*H)
     hidden = layers_params[0]["w_hh"].shape[0]
     batch = gx.shape[1]
+    fused = kind == "lstm" and fused_backward
     for layer, p in enumerate(layers_params):
         if layer > 0:
-            gx = (project(h_seq, p["w_ih"]) if kind == "lstm" and fused_backward else h_seq @ p["w_ih"]) + p["b_ih"]
-        if kind == "lstm" and fused_backward:
+            gx = (project(h_seq, p["w_ih"]) if fused else h_seq @ p["w_ih"]) + p["b_ih"]
+        if fused:
             h_seq = lstm_layer(p["w_hh"], gx + p.get("b_hh", 0.0))
             continue
         h0 = jnp.zeros((batch, hidden), gx.dtype)
