@@ -104,7 +104,7 @@ def flops_per_frame(cfg) -> float:
 def train_flops_per_frame(cfg) -> float:
     """Forward + backward FLOPs of one training frame: every product is done three times (forward, weight
     gradient, input gradient) except the conditioning part of the first layer, whose input (controls and
-    past poses) needs no gradient: 3 x forward - 2 x that product."""
+    past poses) needs no gradient: 3 x forward minus the one product never formed, ``g @ w_c^T``."""
     g = {"lstm": 4, "gru": 3, "ff": 1}[cfg.network]
     cond_product = 2.0 * cfg.num_steps * cfg.cond_dim * g * cfg.hidden
     return 3 * flops_per_frame(cfg) - cond_product

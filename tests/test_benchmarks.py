@@ -1,0 +1,35 @@
+"""The benchmark scripts' bookkeeping (no timings: those belong in benchmarks/, not in tests)."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from moglow_jax.models import moglow
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name):
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        spec = importlib.util.spec_from_file_location(f"_bench_{name}", BENCHMARKS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+
+
+@pytest.mark.parametrize("overrides", [{"hidden": 16, "num_steps": 2}, {"hidden": 8, "num_steps": 3, "num_layers": 3, "tau": 4},
+                                       {"hidden": 12, "num_steps": 1, "num_layers": 1, "lookahead": 2}])
+def test_product_inventory_accounts_for_every_counted_flop(overrides):
+    # product_bound times each product of a training gradient; its list must hold exactly the FLOPs that the
+    # harness counts from the shapes (run.train_flops_per_frame), or the floor it reports is not the gradient's.
+    bound, run = _load("product_bound"), _load("run")
+    cfg = moglow.preset("paper", **overrides)
+    batch, frames = 3, 5
+    listed = sum(count * bound.product_flops(kind, args, frames)
+                 for _, count, kind, _, args in bound.products(cfg, batch, frames))
+    assert listed == pytest.approx(run.train_flops_per_frame(cfg) * batch * frames, rel=1e-12)
