@@ -33,13 +33,10 @@ def product_flops(kind: str, args, frames: int) -> float:
     """FLOPs (multiply-adds x 2) of one call, from the argument shapes: ``mm`` is ``x @ w``, ``wt`` is ``x^T dy``,
     ``loop`` is ``frames`` products ``(B, m) @ (m, n)``."""
     a, b = args[0].shape, args[1].shape
-    if kind == "mm":
+    if kind in ("mm", "wt"):  # x (rows, in) with w (in, out), or x (rows, in) with dy (rows, out)
         return 2.0 * a[0] * a[1] * b[1]
-    if kind == "wt":
-        return 2.0 * a[0] * a[1] * b[1]
-    if kind == "loop":
-        w, state = (a, b)
-        return 2.0 * frames * state[0] * w[0] * w[1]
+    if kind == "loop":  # args (w (m, n), state (B, m))
+        return 2.0 * frames * b[0] * a[0] * a[1]
     raise ValueError(kind)
 
 
