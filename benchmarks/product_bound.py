@@ -7,7 +7,8 @@ Every matrix product of the gradient (LSTM conditioner; forward, weight gradient
 the conditioning input, which is data) is timed alone at its own shape and layout, after warm-up, and summed
 with its count: K steps, and T iterations for the products inside the time loops (timed as the loop itself,
 with a ``tanh`` so the loop cannot be folded away). The sum is what the gradient would take if it did nothing
-but its products, one after another, each at the rate it gets alone on this machine now. The real gradient
+but its products, one after another, each at the rate it gets alone on this machine now (at tiny sizes each
+call's dispatch overhead dominates and the sum can exceed the gradient: it is a floor only for real sizes). The real gradient
 (``jax.grad`` of ``moglow.nll`` with a data-dropout mask) is timed in the same run, next to the machine's
 2048^3 float32 matrix-multiply rate, so the share of time outside the products is stated.
 
@@ -25,8 +26,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def product_flops(kind: str, args, frames: int) -> float:
@@ -91,6 +90,8 @@ def main():
     p.add_argument("--repeats", type=int, default=9)
     p.add_argument("--out", type=Path, default=None, help="JSON output file")
     args = p.parse_args()
+    # As a script only: importing this module (the tests do) leaves sys.path alone.
+    sys.path[:0] = [str(ROOT / "src"), str(ROOT / "benchmarks")]
 
     import jax
 
