@@ -121,7 +121,10 @@ def model_cfg(preset: str, overrides: list[str]):
     return cfg
 
 
-def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
+def build_train_step(cfg, batch: int, frames: int):
+    """The compiled training step the trainer runs (data parallel over the process's CPU devices when there are
+    several), its state and a random batch of ``batch`` windows of ``tau + frames + lookahead`` frames:
+    ``(compiled, state, batch, lower_s, compile_s)``. ``compiled(state, batch)`` donates ``state``."""
     import jax
     import jax.numpy as jnp
     from moglow_jax.models import moglow
@@ -149,7 +152,13 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     t_lower = time.perf_counter() - t
     t = time.perf_counter()
     compiled = lowered.compile()
-    t_compile = time.perf_counter() - t
+    return compiled, state, b, t_lower, time.perf_counter() - t
+
+
+def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
+    import jax
+
+    compiled, state, b, t_lower, t_compile = build_train_step(cfg, batch, frames)
     state, loss, _ = compiled(state, b)  # warm-up
     jax.block_until_ready(loss)
     ts = []
@@ -161,7 +170,7 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
             ts.append(time.perf_counter() - t)
     s = summary(ts)
     fpf = train_flops_per_frame(cfg)
-    return {"batch": batch, "frames": frames, "devices": len(devices), "lower_s": t_lower, "compile_s": t_compile, **s,
+    return {"batch": batch, "frames": frames, "devices": len(jax.devices()), "lower_s": t_lower, "compile_s": t_compile, **s,
             **usage.per_call(steps),
             "frames_per_s": batch * frames / s["median_s"], "train_flops_per_frame": fpf,
             "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
