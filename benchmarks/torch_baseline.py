@@ -14,7 +14,7 @@ implementation, which we do not read): per flow step an actnorm, an LU-parametri
 coupling whose conditioner is ``torch.nn.LSTM`` over ``concat(z_a, cond_t)`` plus a linear output layer, the
 sigmoid scale, the data-dropout mask on every past-pose slot; the loss is the mean negative log-likelihood in
 nats per dimension, and the step is backward, clipping (each entry to 5, then the global norm to 100) and Adam,
-as `moglow_jax.training.optim.make_optimizer`. As in any straightforward PyTorch version, autograd forms the
+as `moglow_jax.training.optim.make_optimizer` (at a constant learning rate: the schedule costs nothing). As in any straightforward PyTorch version, autograd forms the
 gradient of the LSTM's whole input, conditioning included. It is a stand-in for the reference, not the
 reference: the README says so wherever its figures appear.
 
@@ -23,8 +23,10 @@ same loss and the same gradients on one batch with one dropout mask (float32; it
 than the stated tolerance), so the two timed steps compute the same function.
 
 Runs itself in a subprocess with the same huge-page setting the harness uses (``--hugepages``), which applies to
-both libraries' allocations alike. ``--only torch`` / ``--only jax`` time one side alone and report its peak
-resident memory (the alternating run holds both models, so its peak memory is neither's).
+both libraries' allocations alike. ``--only torch`` / ``--only jax`` time one side alone; its peak resident memory
+is an upper bound for that side (the process also holds the JAX parameters the PyTorch model was loaded from, and
+both libraries' runtimes). ``--what conditioner`` times one flow step's LSTM conditioner, forward and backward,
+instead of the whole step.
 """
 
 from __future__ import annotations
