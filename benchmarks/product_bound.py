@@ -22,7 +22,6 @@ import argparse
 import json
 import statistics
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,7 +95,7 @@ def main():
     import jax
 
     from moglow_jax.models import moglow
-    from run import machine, matmul_gflops, model_cfg, summary, timed, train_flops_per_frame
+    from run import machine, matmul_gflops, model_cfg, random_model, summary, timed, train_flops_per_frame
 
     cfg = model_cfg(args.preset, args.set)
     if cfg.network != "lstm":
@@ -115,9 +114,7 @@ def main():
 
     n = args.frames + cfg.tau + cfg.lookahead
     key = jax.random.PRNGKey(0)
-    poses = jax.random.normal(key, (args.batch, n, cfg.pose_dim))
-    controls = jax.random.normal(jax.random.PRNGKey(1), (args.batch, n, cfg.control_dim))
-    params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+    poses, controls, params = random_model(cfg, args.batch, args.frames)
     keep = moglow.dropout_mask(cfg, key, args.batch, n)
     grad = jax.jit(jax.value_and_grad(lambda q: moglow.nll(cfg, q, poses, controls, pose_keep=keep)))
     jax.block_until_ready(grad(params))

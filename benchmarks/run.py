@@ -121,22 +121,32 @@ def model_cfg(preset: str, overrides: list[str]):
     return cfg
 
 
-def build_train_step(cfg, batch: int, frames: int):
-    """The compiled training step the trainer runs (data parallel over the process's CPU devices when there are
-    several), its state and a random batch of ``batch`` windows of ``tau + frames + lookahead`` frames:
-    ``(compiled, state, batch, lower_s, compile_s)``. ``compiled(state, batch)`` donates ``state``."""
+def random_model(cfg, batch: int, frames: int):
+    """``(poses, controls, params)``: ``batch`` random windows of ``tau + frames + lookahead`` frames and the model
+    initialised on them (fixed keys, so every script times the same inputs)."""
     import jax
-    import jax.numpy as jnp
     from moglow_jax.models import moglow
-    from moglow_jax.training.config import TrainConfig
-    from moglow_jax.training.optim import make_optimizer
-    from moglow_jax.training.trainer import data_parallel_step, make_train_step
 
     n = frames + cfg.tau + cfg.lookahead
     key = jax.random.PRNGKey(0)
     poses = jax.random.normal(key, (batch, n, cfg.pose_dim))
     controls = jax.random.normal(jax.random.PRNGKey(1), (batch, n, cfg.control_dim))
-    params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+    return poses, controls, jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+
+
+def build_train_step(cfg, batch: int, frames: int, params=None):
+    """The compiled training step the trainer runs (data parallel over the process's CPU devices when there are
+    several), its state and the batch of :func:`random_model` (``params``: start from these instead of its
+    initialisation): ``(compiled, state, batch, lower_s, compile_s)``. ``compiled(state, batch)`` donates ``state``."""
+    import jax
+    import jax.numpy as jnp
+    from moglow_jax.training.config import TrainConfig
+    from moglow_jax.training.optim import make_optimizer
+    from moglow_jax.training.trainer import data_parallel_step, make_train_step
+
+    poses, controls, fresh = random_model(cfg, batch, frames)
+    params = fresh if params is None else params
+    key = jax.random.PRNGKey(0)
     opt = make_optimizer(1e-3, 1000, 1e-4, 5.0, 100.0)
     tc = TrainConfig(model_type="moglow", model=cfg)
     state = {"params": params, "opt_state": opt.init(params), "step": jnp.zeros((), jnp.int32), "key": key}

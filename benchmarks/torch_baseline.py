@@ -174,10 +174,7 @@ def child(args) -> dict:
     torch.set_num_threads(args.threads or os.cpu_count())
     n = args.frames + cfg.tau + cfg.lookahead
     t_frames = args.frames
-    key = jax.random.PRNGKey(0)
-    poses = jax.random.normal(key, (args.batch, n, cfg.pose_dim))
-    controls = jax.random.normal(jax.random.PRNGKey(1), (args.batch, n, cfg.control_dim))
-    params = jax.jit(lambda k: moglow.init(cfg, k, poses, controls))(key)
+    poses, controls, params = harness.random_model(cfg, args.batch, args.frames)
     # Non-zero output layers, so that every gradient the check compares is non-zero.
     params["out"]["w"] = 0.01 * jax.random.normal(jax.random.PRNGKey(2), params["out"]["w"].shape)
     model = _torch_model(cfg, params)
@@ -209,7 +206,8 @@ def child(args) -> dict:
 
     timers = {}
     if args.only in ("both", "jax"):
-        compiled, state, batch, t_lower, t_compile = harness.build_train_step(cfg, args.batch, args.frames)
+        # The same parameters and windows as the PyTorch model, so both timed steps start from one state.
+        compiled, state, batch, t_lower, t_compile = harness.build_train_step(cfg, args.batch, args.frames, params)
         out["jax_compile_s"] = t_lower + t_compile
         holder = [state]
 
@@ -226,8 +224,7 @@ def child(args) -> dict:
 def time_alternating(timers: dict, pairs: int, frames: int) -> dict:
     """Each timer warmed up twice, then ``pairs`` calls of each in ABBA order; per-call times, their summary and
     the per-pair speedup (torch time / jax time) when both sides run."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import run as harness
+    import run as harness  # on the path: child() put benchmarks/ there
 
     for fn in timers.values():  # warm-up: compile / allocator and thread-pool start
         fn()
