@@ -42,6 +42,7 @@ VARIANTS = {
     "lstm_one_bias": replace(TINY, two_biases=False),
     "gru": replace(TINY, network="gru"),
     "ff": replace(TINY, network="ff"),
+    "tcn": replace(TINY, network="tcn", num_layers=3),
     "lookahead_global": replace(TINY, lookahead=2, global_dim=4),
     "exp_scale_no_past": replace(TINY, scale_kind="exp", tau=0),
 }
@@ -60,7 +61,7 @@ def test_scanned_nll_equals_streaming_evaluation(name):
     np.testing.assert_allclose(scanned, streamed, rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["lstm", "gru", "lookahead_global"])
+@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global"])
 def test_sample_from_latents_then_encode_returns_latents(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg, frames=15)
@@ -72,7 +73,7 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["lstm", "gru", "ff"])
+@pytest.mark.parametrize("name", ["lstm", "gru", "ff", "tcn"])
 def test_generation_layouts_agree(name, monkeypatch):
     """Small batches project cond_t and h_{t-1} @ w_hh for all K steps before the flow-step loop, large ones
     inside it:

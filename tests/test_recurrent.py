@@ -139,7 +139,7 @@ def test_encode_keeps_gradients_through_the_conditioning(monkeypatch):
         assert float(jnp.max(jnp.abs(want[:, : cfg.tau + 6]))) > 1e-3
 
 
-@pytest.mark.parametrize("network", ["gru", "ff"])
+@pytest.mark.parametrize("network", ["gru", "ff", "tcn"])
 def test_gru_and_ff_moglow_keep_forward_mode(network):
     """Only the LSTM path uses hand-written reverse-mode rules: with a GRU or feed-forward conditioner the MoGlow
     latent still has a forward-mode Jacobian (jacfwd), equal to the reverse-mode one."""

@@ -33,7 +33,7 @@ from ..flows.actnorm import ActNorm
 from ..flows.coupling import affine_generate, affine_normalise
 from ..flows.distrax_interop import standard_normal_log_prob
 from ..flows.linear import LULinear  # noqa: F401  (re-exported for tests)
-from . import recurrent
+from . import recurrent, temporal_conv
 
 Array = jax.Array
 
@@ -110,7 +110,8 @@ def preset(name: str, **overrides) -> MoGlowConfig:
 class StreamState(NamedTuple):
     """Carry of the autoregressive rollout (a pytree).
 
-    ``h``, ``c``: recurrent states, ``(K, layers, batch, hidden)``; ``poses``: the last ``tau`` poses,
+    ``h``, ``c``: recurrent states, ``(K, layers, batch, hidden)`` (``tcn``: ``h`` holds each step's past
+    activations, ``(K, 2^layers - 1, batch, hidden)``, and ``c`` is empty); ``poses``: the last ``tau`` poses,
     ``(batch, tau, D)``; ``controls``: the last ``tau + lambda`` controls, ``(batch, tau + lambda, C)``;
     ``global_cond``: ``(batch, G)``.
     """
@@ -249,7 +250,7 @@ def count_parameters(params) -> int:
 
 def _normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_data: bool = False):
     """``cond_is_data``: the caller has stopped ``cond``'s gradient (see :func:`_first_projection`)."""
-    if cfg.schedule == "wavefront" and cfg.network != "ff":
+    if cfg.schedule == "wavefront" and cfg.network in ("lstm", "gru"):
         return _normalise_window_wavefront(cfg, params, x, cond)
     return _normalise_window_sequential(cfg, params, x, cond, cond_is_data)
 
@@ -466,8 +467,8 @@ def generation_plan(cfg: MoGlowConfig, params) -> GenerationPlan:
         "pass": {"w": w[:, : cfg.split], "b": net[0]["b_ih"]},
         "cond": w[:, cfg.split :],
         "recurrent": ([{"w_hh": layer["w_hh"], "b_hh": _recurrent_bias(layer)} for layer in net]
-                      if cfg.network != "ff" else []),
-        "upper": [{"w_ih": layer["w_ih"], "b_ih": layer["b_ih"]} for layer in net[1:]],
+                      if cfg.network in ("lstm", "gru") else []),
+        "upper": [{k: v for k, v in layer.items() if k not in ("w_hh", "b_hh")} for layer in net[1:]],
         "out": params["out"],
     }
     steps = tuple(jax.tree_util.tree_map(lambda a, k=k: a[k], stacked) for k in range(k_steps))
@@ -482,6 +483,8 @@ def _generate_step(cfg: MoGlowConfig, w, z, cond, cond_proj, rec_proj, h, c):
     gx = z_a @ w["pass"]["w"] + w["pass"]["b"] + (cond @ w["cond"] if cond_proj is None else cond_proj)
     if cfg.network == "ff":
         below = jax.nn.relu(jax.nn.relu(gx) @ w["upper"][0]["w_ih"] + w["upper"][0]["b_ih"])
+    elif cfg.network == "tcn":
+        below, h = temporal_conv.step(w["upper"], gx, h)
     else:
         new_h, new_c = [], []
         for layer in range(cfg.num_layers):
@@ -523,7 +526,7 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     cond_proj, rec_proj = None, None
     if small:
         cond_proj = jnp.swapaxes((cond @ plan.cond_weights).reshape(b, k_steps, gh), 0, 1)  # (K, batch, G*H)
-    if small and cfg.network != "ff":
+    if small and cfg.network in ("lstm", "gru"):
         rec_proj = jnp.stack([jnp.einsum("kbh,khg->kbg", state.h[:, l], layer["w_hh"]) + _recurrent_bias(layer)[:, None, :]
                               for l, layer in enumerate(net)], axis=1)  # (K, layers, batch, G*H)
     branches = [lambda *a, w=w: _generate_step(cfg, w, *a) for w in plan.steps]
