@@ -10,7 +10,7 @@ from pathlib import Path
 
 
 def _add_config_args(p):
-    p.add_argument("--preset", default="small", help="model and training preset: tiny, small or paper (default small)")
+    p.add_argument("--preset", default="small", help="model and training preset: demo (minutes), cpu (the best 2-core recipe), small, paper (for an accelerator) or tiny (tests); default small")
     p.add_argument("--model-type", default="moglow", help="moglow (default), fixed (fixed-length Glow), lstm_mse or lstm_gauss (baselines)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a training setting (steps=1000) or a model setting (hidden=64, model.num_steps=4); repeatable")
@@ -43,15 +43,43 @@ def cmd_sample(args) -> int:
     from .synthesis.generate import generate
 
     out = generate(args.run, args.out, args.path, args.frames, args.temperature, args.samples, args.seed, args.speed,
-                   args.csv, args.render_frames, args.style)
+                   args.csv, args.render_frames, args.style, bvh=args.bvh, bvh_fps=args.bvh_fps)
     print(json.dumps(out, indent=2))
+    return 0
+
+
+def cmd_export(args) -> int:
+    import numpy as np
+
+    from .data.rig import Rig, capture_rig, load_rig
+    from .synthesis.bvh_export import export_samples
+
+    npz = Path(args.npz)
+    if not npz.exists():
+        raise SystemExit(f"moglow-jax export: {npz} does not exist")
+    data = np.load(npz)
+    for key in ("world_positions", "fps"):
+        if key not in data:
+            raise SystemExit(f"moglow-jax export: {npz} holds no '{key}' (write it with `moglow-jax sample`)")
+    if args.rig_bvh:
+        rig = capture_rig(args.rig_bvh)
+    elif args.run:
+        rig = load_rig(args.run)
+    elif "rig_json" in data:
+        rig = Rig.from_dict(json.loads(str(data["rig_json"])))
+    else:
+        raise SystemExit(f"moglow-jax export: {npz} carries no rig; pass --run (a run directory) or --rig-bvh (a capture file)")
+    out = export_samples(data["world_positions"], float(data["fps"]), rig, args.out, args.fps)
+    print(json.dumps({"files": out["files"], "fps": out["fps"],
+                      "fits": [{k: v for k, v in f.items() if k != "bones"} for f in out["fits"]]}, indent=2))
     return 0
 
 
 def cmd_evaluate(args) -> int:
     from .evaluation.evaluate import evaluate_runs
 
-    out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed)
+    out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed,
+                        args.temperature)
     print(json.dumps(out["summary"], indent=2))
     return 0
 
@@ -93,7 +121,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--style", default=None, help="style label for style-conditioned runs")
     s.add_argument("--render-frames", type=int, default=300, help="frames of the animation to render (default 300)")
+    s.add_argument("--bvh", action="store_true",
+                   help="also write one BVH file per sample on the capture's rig (joint names, hierarchy, units)")
+    s.add_argument("--bvh-fps", type=float, default=None, help="frame rate of the BVH files (default: the capture's)")
     s.set_defaults(func=cmd_sample)
+
+    x = sub.add_parser("export", help="turn a samples.npz written by `sample` into BVH files")
+    x.add_argument("--npz", required=True, help="samples.npz from `moglow-jax sample`")
+    x.add_argument("--out", required=True, help="output folder for sample_<i>.bvh")
+    x.add_argument("--run", default=None, help="take the rig from this run directory (default: the rig in the npz)")
+    x.add_argument("--rig-bvh", default=None, help="take the rig from this capture file instead")
+    x.add_argument("--fps", type=float, default=None, help="output frame rate (default: the rig's, the capture's)")
+    x.set_defaults(func=cmd_export)
 
     e = sub.add_parser("evaluate", help="held-out NLL and motion metrics of one or more runs, with a report")
     e.add_argument("--runs", nargs="+", required=True, help="run directories")
@@ -102,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--bvh-dir", default=None, help="evaluate on a folder of BVH files instead of a split")
     e.add_argument("--data", default=None, help="dataset folder")
     e.add_argument("--samples", type=int, default=3, help="samples per real clip's controls (for diversity)")
+    e.add_argument("--temperature", type=float, default=1.0,
+                   help="scale of the sampled latents (default 1.0; the deterministic LSTM ignores it)")
     e.add_argument("--max-clips", type=int, default=0, help="limit the clips (0: all)")
     e.add_argument("--seed", type=int, default=0)
     e.set_defaults(func=cmd_evaluate)

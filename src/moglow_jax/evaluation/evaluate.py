@@ -39,27 +39,38 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips):
     return clips
 
 
-def _generate(cfg, params, normaliser, clip, samples: int, seed: int, tau: int) -> np.ndarray:
-    """Local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip."""
+def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[np.ndarray]:
+    """Local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of each clip.
+
+    The autoregressive models roll out every clip's ``samples`` characters in one batch (one compiled rollout
+    for the whole evaluation): controls after a clip's end repeat its last control, and, the rollout being
+    causal, frames after the end never influence the frames kept. Their latents come from one key per seed.
+    The fixed-length model samples each clip on its own (its windows see the whole clip's controls)."""
     from ..models import baselines, fixed_glow, moglow
 
-    f = clip.features
-    x = normaliser.poses(f.pose_vectors()).astype(np.float32)
-    c = normaliser.controls(f.controls).astype(np.float32)
-    key = jax.random.PRNGKey(seed)
     m = cfg.model
+    xs = [normaliser.poses(c.features.pose_vectors()).astype(np.float32) for c in clips]
+    cs = [normaliser.controls(c.features.controls).astype(np.float32) for c in clips]
     if cfg.model_type == "fixed":
-        out = fixed_glow.sample_long(m, params, key, jnp.broadcast_to(c, (samples,) + c.shape))[:, tau:]
+        outs = [fixed_glow.sample_long(m, params, jax.random.PRNGKey(seed + i), jnp.broadcast_to(c, (samples,) + c.shape),
+                                       temperature)[:, tau:] for i, c in enumerate(cs)]
     else:
-        n = f.num_frames - m.tau - m.lookahead
-        cc = jnp.broadcast_to(c, (samples,) + c.shape)
-        x0 = jnp.broadcast_to(x[: m.tau], (samples, m.tau, x.shape[1]))
+        longest = max(len(c) for c in cs)
+        # Lookahead models see lambda controls past the last frame: the last control, repeated.
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], longest + m.lookahead - len(a), axis=0)], axis=0)
+        controls = jnp.asarray(np.repeat(np.stack([pad(c) for c in cs]), samples, axis=0))
+        x0 = jnp.asarray(np.repeat(np.stack([x[: m.tau] for x in xs]), samples, axis=0))
+        n = longest - m.tau
         fn = moglow.sample if cfg.model_type == "moglow" else baselines.sample
-        out = jax.jit(lambda p, k: fn(m, p, k, cc, x0, 1.0, n))(params, key)
-        out = jnp.concatenate([out, jnp.zeros((samples, m.lookahead, x.shape[1]))], axis=1)[:, tau - m.tau :]
-    poses = normaliser.unposes(np.asarray(out, np.float64))
-    poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]
-    return poses.reshape(samples, poses.shape[1], -1, 3)
+        rolled = jax.jit(lambda p, k: fn(m, p, k, controls, x0, temperature, n))(params, jax.random.PRNGKey(seed))
+        rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
+        outs = [rolled[i, :, tau - m.tau : len(c) - m.tau] for i, c in enumerate(cs)]
+    result = []
+    for out, x in zip(outs, xs):
+        poses = normaliser.unposes(np.asarray(out, np.float64))
+        poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]
+        result.append(poses.reshape(samples, poses.shape[1], -1, 3))
+    return result
 
 
 def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
@@ -72,7 +83,12 @@ def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
     }
 
 
-def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samples=3, max_clips=0, seed=0) -> dict:
+def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samples=3, max_clips=0, seed=0,
+                  temperature: float = 1.0) -> dict:
+    """``temperature`` scales every sampled latent (MoGlow, the fixed-length model and the Gaussian LSTM);
+    the deterministic LSTM ignores it."""
+    if not (math.isfinite(temperature) and temperature >= 0):
+        raise ValueError(f"evaluate: temperature must be a finite number >= 0, got {temperature}")
     from ..training.trainer import evaluate_windows, load_params
 
     out_dir = Path(out_dir)
@@ -105,8 +121,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
             row["nll_nats_per_dim"] = row["bits_per_frame"] = None
         row["nll_windows"] = int(len(windows["poses"]))
         gen_worlds, divs, nonfinite = [], [], 0
-        for i, clip in enumerate(long_clips):
-            poses = _generate(cfg, params, normaliser, clip, samples, seed + i, tau)
+        generated = _generate(cfg, params, normaliser, long_clips, samples, seed, tau, temperature)
+        for clip, poses in zip(long_clips, generated):
             worlds = np.stack([place_poses(p, clip.features.root[tau:]) for p in poses])
             # A diverged sample (inf or NaN joints) is counted and left out of the motion metrics, which
             # would otherwise all be NaN; the count is reported next to them.
@@ -123,7 +139,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         row["frechet_kinetic"] = (M.frechet_distance(real_feats, np.stack([M.kinetic_features(w, cfg.fps) for w in gen_worlds]))
                                   if gen_worlds else float("nan"))
         table[name] = row
-    summary = {"split": bvh_dir or split, "clips": len(long_clips), "samples_per_clip": samples, "table": table,
+    summary = {"split": bvh_dir or split, "clips": len(long_clips), "samples_per_clip": samples, "temperature": temperature,
+               "table": table,
                "thresholds": {"contact_height_m": M.CONTACT_HEIGHT_M, "skate_speed_ms": M.SKATE_SPEED_MS}}
     (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
     _report(out_dir, summary)
@@ -143,7 +160,8 @@ def _report(out_dir: Path, summary: dict) -> None:
     cols = [("nll_nats_per_dim", "NLL (nats/dim)"), ("bits_per_frame", "bits/frame"), ("skate_fraction", "skating fraction"),
             ("contact_speed_ms", "contact speed (m/s)"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
             ("frechet_kinetic", "Fréchet kinetic")]
-    lines = [f"# Evaluation on {summary['split']} ({summary['clips']} clips, {summary['samples_per_clip']} samples each)", "",
+    lines = [f"# Evaluation on {summary['split']} ({summary['clips']} clips, {summary['samples_per_clip']} samples each, "
+             f"temperature {summary.get('temperature', 1.0)})", "",
              "| model | " + " | ".join(c[1] for c in cols) + " | non-finite samples |", "|---" * (len(cols) + 2) + "|"]
     for name, row in summary["table"].items():
         bad = f"{row['nonfinite_samples']} / {row['samples_total']}" if "samples_total" in row else "–"

@@ -101,6 +101,8 @@ def sample(cfg: BaselineConfig, params, key, controls, initial_poses, temperatur
 PRESETS = {
     "paper": BaselineConfig(),
     "small": BaselineConfig(hidden=256),
+    "cpu": BaselineConfig(hidden=256),
+    "demo": BaselineConfig(hidden=64),
     "tiny": BaselineConfig(hidden=32, dropout=0.5),
 }
 

@@ -72,6 +72,8 @@ class FixedGlowConfig:
 PRESETS = {
     "paper": FixedGlowConfig(),
     "small": FixedGlowConfig(num_levels=4, num_steps=4, hidden=128),
+    "cpu": FixedGlowConfig(num_levels=4, num_steps=4, hidden=128),
+    "demo": FixedGlowConfig(num_levels=4, num_steps=2, hidden=64),
     "tiny": FixedGlowConfig(num_levels=2, num_steps=2, hidden=16, window=32),
 }
 

@@ -97,6 +97,10 @@ class MoGlowConfig:
 PRESETS: dict[str, MoGlowConfig] = {
     "paper": MoGlowConfig(),
     "small": MoGlowConfig(num_steps=8, hidden=128, dropout=0.7),
+    # From the settings study on the validation split (experiments/locomotion/README.md): without data
+    # dropout the model reaches a better validation NLL and smoother, less skating motion per CPU-hour.
+    "cpu": MoGlowConfig(num_steps=8, hidden=128, dropout=0.0),
+    "demo": MoGlowConfig(num_steps=4, hidden=64, dropout=0.0),
     "tiny": MoGlowConfig(num_steps=2, hidden=16, dropout=0.5),
 }
 

@@ -51,10 +51,14 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
 
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
-             render_frames: int = 300, style: str | None = None) -> dict:
+             render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None) -> dict:
+    """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
+    ``bvh_fps`` (default the capture's rate)."""
+    from ..data.rig import load_rig
     from ..training.trainer import load_params
 
     cfg, params, normaliser = load_params(run_dir)
+    rig = load_rig(run_dir) if bvh else None  # before sampling: a run without a rig fails at once
     if cfg.model_type != "moglow":
         raise ValueError(f"sampling along a path needs a moglow run; {run_dir} holds {cfg.model_type!r}")
     out_dir = Path(out_dir)
@@ -63,12 +67,19 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file)
     poses = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
     world = np.stack([place_poses(p, root) for p in poses])
+    extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
     np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,
-             fps=cfg.fps, joints=np.array(POSE_JOINTS[: poses.shape[2]]), temperature=temperature, seed=seed)
+             fps=cfg.fps, joints=np.array(POSE_JOINTS[: poses.shape[2]]), temperature=temperature, seed=seed, **extra)
     parents = parent_indices(POSE_JOINTS[: poses.shape[2]])
     files = render.render_animation(world[0], parents, root[:, :2], out_dir / "sample", cfg.fps, max_frames=render_frames)
     files.append(render.render_still(world[0], parents, root[:, :2], out_dir / "sample.png"))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
                "samples": num_samples, "path": csv_file or path, "temperature": temperature}
+    if rig is not None:
+        from .bvh_export import export_samples
+
+        exported = export_samples(world, cfg.fps, rig, out_dir, bvh_fps)
+        summary["bvh"] = {"files": exported["files"], "fps": exported["fps"],
+                          "fits": [{k: v for k, v in f.items() if k != "bones"} for f in exported["fits"]]}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -61,7 +61,13 @@ TRAIN_PRESETS = {
                   checkpoint_every=2000, val_every=2000),
     # About an hour for MoGlow on a 2-core CPU (~1.3 steps/s); the baselines are 3-4x faster.
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
-    # A few minutes: the demo and the tests.
+    # The best motion found for a 2-core CPU (the `small` sizes without data dropout): 6,000 steps, about
+    # 72 minutes for MoGlow at the measured 1.4 steps/s (experiments/locomotion/README.md).
+    "cpu": dict(steps=6000, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
+    # The main job's preset: a few minutes on a 2-core CPU.
+    "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
+                 checkpoint_every=500, val_every=500, val_windows=128),
+    # Seconds: the tests.
     "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
                  checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
 }

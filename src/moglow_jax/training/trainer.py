@@ -4,6 +4,7 @@ Run directory layout::
 
     run_dir/config.json        the full configuration (model and training)
     run_dir/normaliser.json    feature means and standard deviations (used by sampling and evaluation)
+    run_dir/rig.json           the capture's BVH rig (hierarchy, channels, units), for BVH output
     run_dir/metrics.jsonl      one JSON object per logged step / validation
     run_dir/curves.png         training and validation curves
     run_dir/checkpoints/<step> orbax checkpoints (written atomically; the last ``keep_checkpoints`` kept)
@@ -29,6 +30,7 @@ import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from ..data import dataset as D
+from ..data.rig import RIG_FILE, capture_rig
 from ..models import registry
 from .config import TrainConfig
 from .optim import make_optimizer
@@ -317,6 +319,8 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
         run_dir.mkdir(parents=True, exist_ok=True)
         cfg.save(run_dir / "config.json")
         (run_dir / "normaliser.json").write_text(json.dumps(normaliser.to_dict()))
+        if not (run_dir / RIG_FILE).exists():
+            capture_rig(D.split_files(data_dir, "train")[0]).save(run_dir)
 
     devices = jax.devices()
     if cfg.batch_size % len(devices):
