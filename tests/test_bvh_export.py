@@ -4,10 +4,10 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 
+import bvhio
 import numpy as np
 import pytest
 
@@ -65,7 +65,6 @@ def test_featurised_real_clips_export_exactly(rig_and_clip, tmp_path):
 
 
 def test_independent_reader_agrees(rig_and_clip, tmp_path):
-    bvhio = pytest.importorskip("bvhio") if os.environ.get("CI", "").lower() != "true" else __import__("bvhio")
     rig, clips = rig_and_clip
     world = reconstruct(clips[0].features)
     path = export_samples(world[None], 20.0, rig, tmp_path, out_fps=20.0)["files"][0]

@@ -158,7 +158,7 @@ def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):
     _compare(tmp_path / "one.npz", tmp_path / "two.npz", 2e-4)
 
 
-def test_cli_train_then_sample(data_dir, cache, tmp_path):
+def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     run = tmp_path / "run"
     rc = cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sum((["--set", o] for o in QUICK), [])])
     assert rc == 0
@@ -173,6 +173,27 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path):
     np.testing.assert_allclose(z["world_positions"][0, :, 0, [0, 2]].T, z["root"][:, :2], atol=1e-9)
     assert (out / "sample.gif").stat().st_size > 1000 and (out / "sample.png").stat().st_size > 1000
     assert cli.main(["sample", "--run", str(run), "--out", str(out), "--temperature", "-1"]) == 2
+    # BVH out: one file per sample on the capture's rig at its 30 fps; `export` turns the npz into the same files.
+    bvh_out = tmp_path / "bvh"
+    assert cli.main(["sample", "--run", str(run), "--out", str(bvh_out), "--frames", "20", "--render-frames", "5",
+                     "--samples", "2", "--bvh"]) == 0
+    from moglow_jax.data.bvh import read_bvh
+
+    files = sorted(bvh_out.glob("sample_*.bvh"))
+    assert len(files) == 2 and abs(read_bvh(files[0]).fps - 30.0) < 1e-9
+    summary = json.loads((bvh_out / "summary.json").read_text())
+    # A 6-step model's bones are far from the rig's; the fit reports both figures, finite.
+    assert all(np.isfinite([f["mean_error_m"], f["bone_length_mean_abs_diff_m"]]).all() for f in summary["bvh"]["fits"])
+    assert cli.main(["export", "--npz", str(bvh_out / "samples.npz"), "--out", str(tmp_path / "exported")]) == 0
+    first, again = read_bvh(files[0]), read_bvh(tmp_path / "exported" / "sample_0.bvh")
+    np.testing.assert_allclose(again.motion, first.motion, atol=1e-6)
+    # A run without a saved rig, and an npz without one, say what is missing.
+    (run / "rig.json").unlink()
+    capsys.readouterr()
+    assert cli.main(["sample", "--run", str(run), "--out", str(bvh_out), "--frames", "20", "--bvh"]) == 2
+    assert "no rig saved with this run" in capsys.readouterr().err
+    assert cli.main(["export", "--npz", str(out / "samples.npz"), "--out", str(tmp_path / "e2")]) == 2
+    assert "carries no rig" in capsys.readouterr().err
     assert cli.main(["train", "--preset", "tiny", "--run", str(tmp_path / "x"), "--set", "nonsense=1"]) == 2
 
 

@@ -56,11 +56,11 @@ def cmd_export(args) -> int:
 
     npz = Path(args.npz)
     if not npz.exists():
-        raise SystemExit(f"moglow-jax export: {npz} does not exist")
+        raise FileNotFoundError(f"{npz} does not exist")
     data = np.load(npz)
     for key in ("world_positions", "fps"):
         if key not in data:
-            raise SystemExit(f"moglow-jax export: {npz} holds no '{key}' (write it with `moglow-jax sample`)")
+            raise ValueError(f"{npz} holds no '{key}' (write it with `moglow-jax sample`)")
     if args.rig_bvh:
         rig = capture_rig(args.rig_bvh)
     elif args.run:
@@ -68,7 +68,10 @@ def cmd_export(args) -> int:
     elif "rig_json" in data:
         rig = Rig.from_dict(json.loads(str(data["rig_json"])))
     else:
-        raise SystemExit(f"moglow-jax export: {npz} carries no rig; pass --run (a run directory) or --rig-bvh (a capture file)")
+        raise ValueError(f"{npz} carries no rig; pass --run (a run directory) or --rig-bvh (a capture file)")
+    if "joints" in data and list(data["joints"]) != list(rig.pose_joints):
+        raise ValueError(f"{npz}: its joints {list(data['joints'])[:4]}... are not the rig's pose joints "
+                         f"{list(rig.pose_joints)[:4]}...")
     out = export_samples(data["world_positions"], float(data["fps"]), rig, args.out, args.fps)
     print(json.dumps({"files": out["files"], "fps": out["fps"],
                       "fits": [{k: v for k, v in f.items() if k != "bones"} for f in out["fits"]]}, indent=2))

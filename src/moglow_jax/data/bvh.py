@@ -257,7 +257,8 @@ def format_bvh(bvh: BVH, precision: int = 17) -> str:
         out.append(ind + "}")
 
     emit(0, 0)
-    out += ["MOTION", f"Frames: {bvh.num_frames}", f"Frame Time: {fmt(bvh.frame_time)}"]
+    # The frame time at full precision whatever ``precision`` is: 1/30 s to 9 digits reads back as 30.00000003 fps.
+    out += ["MOTION", f"Frames: {bvh.num_frames}", f"Frame Time: {float(bvh.frame_time):.17g}"]
     out += [" ".join(fmt(v) for v in row) for row in bvh.motion]
     return "\n".join(out) + "\n"
 
