@@ -43,6 +43,7 @@ VARIANTS = {
     "gru": replace(TINY, network="gru"),
     "ff": replace(TINY, network="ff"),
     "tcn": replace(TINY, network="tcn", num_layers=3),
+    "gtcn": replace(TINY, network="gtcn", num_layers=3),
     "lookahead_global": replace(TINY, lookahead=2, global_dim=4),
     "exp_scale_no_past": replace(TINY, scale_kind="exp", tau=0),
 }

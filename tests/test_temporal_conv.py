@@ -3,6 +3,8 @@ the receptive field is what the docstring says, and gradients match finite diffe
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,6 +23,9 @@ CFG = mg.MoGlowConfig(pose_dim=6, control_dim=2, tau=2, num_steps=2, hidden=5, n
 FRAMES = 16
 
 
+GATED = replace(CFG, network="gtcn")
+
+
 def make64(cfg=CFG, seed=0, scale=0.3):
     k = jax.random.split(jax.random.PRNGKey(seed), 4)
     poses = jax.random.normal(k[0], (2, FRAMES, cfg.pose_dim), jnp.float64)
@@ -29,45 +34,49 @@ def make64(cfg=CFG, seed=0, scale=0.3):
     return params, poses, controls
 
 
-def test_parallel_training_pass_equals_streaming_in_float64():
+@pytest.mark.parametrize("cfg", [CFG, GATED], ids=["tcn", "gtcn"])
+def test_parallel_training_pass_equals_streaming_in_float64(cfg):
     with x64_context():
-        params, poses, controls = make64()
-        scanned = mg.frame_log_likelihood(CFG, params, poses, controls)
-        state = mg.initial_state(CFG, poses[:, : CFG.tau], controls[:, : CFG.tau])
-        assert state.h.shape == (CFG.num_steps, tc.buffer_frames(CFG.num_layers), 2, CFG.hidden)
+        params, poses, controls = make64(cfg)
+        scanned = mg.frame_log_likelihood(cfg, params, poses, controls)
+        state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau])
+        assert state.h.shape == (cfg.num_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
         streamed = []
-        for t in range(CFG.tau, FRAMES):
-            lp, _, state = mg.log_prob_step(CFG, params, state, poses[:, t], controls[:, t])
+        for t in range(cfg.tau, FRAMES):
+            lp, _, state = mg.log_prob_step(cfg, params, state, poses[:, t], controls[:, t])
             streamed.append(lp)
         np.testing.assert_allclose(scanned, jnp.stack(streamed, 1), rtol=1e-10, atol=1e-10)
 
 
-def test_compiled_sampler_equals_streaming_steps_and_encodes_back_in_float64():
+@pytest.mark.parametrize("cfg", [CFG, GATED], ids=["tcn", "gtcn"])
+def test_compiled_sampler_equals_streaming_steps_and_encodes_back_in_float64(cfg):
     with x64_context():
-        params, poses, controls = make64(seed=1, scale=0.05)  # a rollout of a strongly perturbed model diverges
-        n = FRAMES - CFG.tau
+        params, poses, controls = make64(cfg, seed=1, scale=0.05)  # a rollout of a strongly perturbed model diverges
+        n = FRAMES - cfg.tau
         key = jax.random.PRNGKey(3)
-        sampled = mg.make_sampler(CFG, n)(params, key, controls, poses[:, : CFG.tau], 0.5)
-        state = mg.initial_state(CFG, poses[:, : CFG.tau], controls[:, : CFG.tau])
+        sampled = mg.make_sampler(cfg, n)(params, key, controls, poses[:, : cfg.tau], 0.5)
+        state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau])
         stepped = []
         for i, k in enumerate(jax.random.split(key, n)):
-            pose, state = mg.step(CFG, params, state, controls[:, CFG.tau + i], k, 0.5)
+            pose, state = mg.step(cfg, params, state, controls[:, cfg.tau + i], k, 0.5)
             stepped.append(pose)
         np.testing.assert_allclose(sampled, jnp.stack(stepped, 1), rtol=1e-10, atol=1e-10)
-        latents = mg.encode(CFG, params, jnp.concatenate([poses[:, : CFG.tau], sampled], 1), controls)
-        decoded = mg.sample_from_latents(CFG, params, latents, controls, poses[:, : CFG.tau])
+        latents = mg.encode(cfg, params, jnp.concatenate([poses[:, : cfg.tau], sampled], 1), controls)
+        decoded = mg.sample_from_latents(cfg, params, latents, controls, poses[:, : cfg.tau])
         np.testing.assert_allclose(decoded, sampled, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("gated", [False, True], ids=["tcn", "gtcn"])
 @pytest.mark.parametrize("layers", [1, 3])
-def test_receptive_field(layers):
+def test_receptive_field(layers, gated):
     """Output t depends on inputs t - 2^L + 1 .. t and on nothing earlier or later."""
     with x64_context():
         hidden, frames = 4, 12
-        net = tc.init(jax.random.PRNGKey(layers), 3, hidden, layers, jnp.float64)
-        # Every ReLU active (positive inputs, large block biases), so a zero derivative means no path at all.
-        net = [net[0]] + [{**p, "b_ih": p["b_ih"] + 10.0} for p in net[1:]]
-        g = 0.5 + jnp.abs(jax.random.normal(jax.random.PRNGKey(9), (frames, 1, hidden), jnp.float64))
+        net = tc.init(jax.random.PRNGKey(layers), 3, hidden, layers, jnp.float64, gated=gated)
+        g = jax.random.normal(jax.random.PRNGKey(9), (frames, 1, hidden), jnp.float64)
+        if not gated:  # every ReLU active (positive inputs, large biases): a zero derivative means no path
+            net = [net[0]] + [{**p, "b_ih": p["b_ih"] + 10.0} for p in net[1:]]
+            g = 0.5 + jnp.abs(g)
         jac = jax.jacfwd(lambda g: tc.run_sequence(net, g, time_major=True)[:, 0].sum(-1))(g)[..., 0, :]
         seen = np.abs(np.asarray(jac)).sum(-1) > 0  # seen[t, s]: output t depends on input s
         rf = tc.receptive_field(layers)
@@ -75,10 +84,11 @@ def test_receptive_field(layers):
         np.testing.assert_array_equal(seen, want)
 
 
-def test_nll_gradient_matches_finite_differences():
+@pytest.mark.parametrize("cfg", [CFG, GATED], ids=["tcn", "gtcn"])
+def test_nll_gradient_matches_finite_differences(cfg):
     with x64_context():
-        params, poses, controls = make64(seed=2)
-        loss = lambda p: mg.nll(CFG, p, poses, controls)
+        params, poses, controls = make64(cfg, seed=2)
+        loss = lambda p: mg.nll(cfg, p, poses, controls)
         grads = jax.grad(loss)(params)
         leaves, treedef = jax.tree_util.tree_flatten(params)
         g_leaves = jax.tree_util.tree_leaves(grads)

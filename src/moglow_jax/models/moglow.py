@@ -97,10 +97,11 @@ class MoGlowConfig:
 PRESETS: dict[str, MoGlowConfig] = {
     "paper": MoGlowConfig(),
     "small": MoGlowConfig(num_steps=8, hidden=128, dropout=0.7),
-    # From the settings study on the validation split (experiments/locomotion/README.md): without data
-    # dropout the model reaches a better validation NLL and smoother, less skating motion per CPU-hour.
-    "cpu": MoGlowConfig(num_steps=8, hidden=128, dropout=0.0),
-    "demo": MoGlowConfig(num_steps=4, hidden=64, dropout=0.0),
+    # From the settings study on the validation split (experiments/locomotion/README.md): the temporal
+    # convolution (64-frame receptive field) without data dropout reached the best validation NLL and the
+    # smoothest motion per CPU-hour.
+    "cpu": MoGlowConfig(num_steps=8, hidden=128, num_layers=6, network="tcn", dropout=0.0),
+    "demo": MoGlowConfig(num_steps=4, hidden=64, num_layers=6, network="tcn", dropout=0.0),
     "tiny": MoGlowConfig(num_steps=2, hidden=16, dropout=0.5),
 }
 
@@ -487,7 +488,7 @@ def _generate_step(cfg: MoGlowConfig, w, z, cond, cond_proj, rec_proj, h, c):
     gx = z_a @ w["pass"]["w"] + w["pass"]["b"] + (cond @ w["cond"] if cond_proj is None else cond_proj)
     if cfg.network == "ff":
         below = jax.nn.relu(jax.nn.relu(gx) @ w["upper"][0]["w_ih"] + w["upper"][0]["b_ih"])
-    elif cfg.network == "tcn":
+    elif cfg.network in recurrent.CONVOLUTIONS:
         below, h = temporal_conv.step(w["upper"], gx, h)
     else:
         new_h, new_c = [], []

@@ -8,8 +8,8 @@ Conventions follow PyTorch so that reference weights load one to one (weights st
 * GRU gates ``r, z, n``; ``n = tanh(x W_in + b_in + r (h W_hn + b_hn))``, ``h' = (1 - z) n + z h``
   (always two biases: ``b_hn`` sits inside the reset gate).
 * ``ff``: two ReLU hidden layers, no recurrence.
-* ``tcn``: a causal dilated temporal convolution (:mod:`.temporal_conv`); ``layers`` dilated blocks, its
-  state the blocks' past activations.
+* ``tcn`` / ``gtcn``: a causal dilated temporal convolution (:mod:`.temporal_conv`), plain or gated;
+  ``layers`` dilated blocks, its state the blocks' past activations.
 
 The first layer's input projection ``x @ w_ih + b`` is computed by the caller for all frames at once
 (and split into the pass-through part and the shared conditioning part); only ``h @ w_hh`` runs
@@ -27,14 +27,15 @@ from jax import lax
 
 from . import temporal_conv
 
-Kind = Literal["lstm", "gru", "ff", "tcn"]
-GATES = {"lstm": 4, "gru": 3, "ff": 1, "tcn": 1}
+Kind = Literal["lstm", "gru", "ff", "tcn", "gtcn"]
+GATES = {"lstm": 4, "gru": 3, "ff": 1, "tcn": 1, "gtcn": 1}
+CONVOLUTIONS = ("tcn", "gtcn")
 
 
 def init_network(key, kind: Kind, in_dim: int, hidden: int, layers: int, two_biases: bool = True, dtype=jnp.float32):
     """Parameters of the hidden layers (PyTorch's uniform(-1/sqrt(H), 1/sqrt(H)) init)."""
-    if kind == "tcn":
-        return temporal_conv.init(key, in_dim, hidden, layers, dtype)
+    if kind in CONVOLUTIONS:
+        return temporal_conv.init(key, in_dim, hidden, layers, dtype, gated=kind == "gtcn")
     bound = 1.0 / jnp.sqrt(hidden)
     g = GATES[kind]
     out = []
@@ -54,7 +55,7 @@ def init_network(key, kind: Kind, in_dim: int, hidden: int, layers: int, two_bia
 
 def zero_state(kind: Kind, layers: int, batch: int, hidden: int, dtype=jnp.float32):
     """``(h, c)``; for ``tcn``, ``h`` is the past-activation buffer and ``c`` is empty, ``(0, batch, hidden)``."""
-    if kind == "tcn":
+    if kind in CONVOLUTIONS:
         return temporal_conv.zero_state(layers, batch, hidden, dtype), jnp.zeros((0, batch, hidden), dtype)
     n = 1 if kind == "ff" else layers
     z = jnp.zeros((n, batch, hidden), dtype)
@@ -160,7 +161,7 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     product after the loop instead of accumulating it in every iteration. It has no forward-mode rule
     (``jax.jvp``/``jacfwd``): pass False for those.
     """
-    if kind == "tcn":
+    if kind in CONVOLUTIONS:
         return temporal_conv.run_sequence(layers_params, first_projection, time_major)
     if kind == "ff":
         h = jax.nn.relu(first_projection)
@@ -253,7 +254,7 @@ def run_step(kind: Kind, layers_params, first_projection, state):
     """One frame: ``first_projection`` ``(batch, G*H)``; state ``(h, c)`` each ``(layers, batch, H)``."""
     if kind == "ff":
         return run_sequence(kind, layers_params, first_projection), state
-    if kind == "tcn":
+    if kind in CONVOLUTIONS:
         top, buffer = temporal_conv.step(layers_params[1:], first_projection, state[0])
         return top, (buffer, state[1])
     hs, cs = state
