@@ -76,7 +76,33 @@ def main(argv=None) -> int:
                      f"{r['nonfinite_samples']} / {r['samples_total']} |")
     (out / "study.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if len(args.temperatures) > 1:
+        plot_temperature(result, out / "temperature.png")
     return 0
+
+
+def plot_temperature(result: dict, path: Path) -> None:
+    """Each motion metric against the sampling temperature, one line per run, the real clips dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("skate_fraction", "skating fraction"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
+              ("frechet_kinetic", "Fréchet kinetic")]
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.4))
+    for ax, (key, label) in zip(axes, panels):
+        for run in dict.fromkeys(r["run"] for r in result["rows"]):
+            rows = [r for r in result["rows"] if r["run"] == run]
+            ax.plot([r["temperature"] for r in rows], [r[key] for r in rows], marker="o", label=run)
+        if result["real"].get(key) is not None:
+            ax.axhline(result["real"][key], color="k", linestyle="--", label="real data")
+        ax.set_xlabel("temperature")
+        ax.set_title(label, fontsize=9)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
