@@ -66,6 +66,7 @@ def labels(path) -> dict:
 class FeatureSettings:
     fps: float = 20.0
     smoothing_s: float = 0.25
+    root_smoothing_s: float = 0.0  # see features.root_trajectory
 
 
 @dataclass
@@ -108,7 +109,8 @@ def load_clips(files: list[Path], settings: FeatureSettings = FeatureSettings(),
             lab = labels(f)
         except ValueError:
             lab = {"content": "unknown", "style": "unknown"}
-        clips.append(Clip(f.name, lab["content"], lab["style"], bvh_features(bvh, settings.fps, settings.smoothing_s, skeleton)))
+        clips.append(Clip(f.name, lab["content"], lab["style"], bvh_features(bvh, settings.fps, settings.smoothing_s, skeleton,
+                                                                          settings.root_smoothing_s)))
     if cache_file is not None:
         _write_cache(cache_file, clips)
     return clips

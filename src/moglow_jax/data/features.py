@@ -147,9 +147,15 @@ def world_positions(bvh: BVH, skeleton: Skeleton, fps: float | None = None) -> n
     return resample(pos, bvh.fps, fps or bvh.fps)
 
 
-def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25) -> np.ndarray:
+def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25,
+                    root_smoothing_s: float = 0.0) -> np.ndarray:
+    """``(F, 3)``: root x, z (metres) and heading (radians). ``root_smoothing_s > 0`` smooths the root's ground
+    position too (a Gaussian of standard deviation ``root_smoothing_s / 2`` seconds): the hips' sway and
+    bounce within each step then belong to the pose, and the control carries only the path."""
     names = skeleton.pose_joints
-    hips = world[:, names.index(skeleton.hips)]
+    hips = world[:, names.index(skeleton.hips)].copy()
+    if root_smoothing_s > 0:
+        hips[:, [0, 2]] = gaussian_smooth(hips[:, [0, 2]], 0.5 * root_smoothing_s * fps)
     across = world[:, names.index(skeleton.left_hip)] - world[:, names.index(skeleton.right_hip)]
     forward = np.stack([-across[:, 2], across[:, 0]], axis=-1)  # (x, z) of across × up
     forward = gaussian_smooth(forward, 0.5 * smoothing_s * fps)
@@ -157,17 +163,19 @@ def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing
     return np.stack([hips[:, 0], hips[:, 2], theta], axis=-1)
 
 
-def featurise(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25) -> Features:
+def featurise(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25,
+              root_smoothing_s: float = 0.0) -> Features:
     """Features from world joint positions ``(F, J, 3)`` in metres at ``fps``."""
-    root = root_trajectory(world, skeleton, fps, smoothing_s)
+    root = root_trajectory(world, skeleton, fps, smoothing_s, root_smoothing_s)
     offset = world - np.stack([root[:, 0], np.zeros(len(root)), root[:, 1]], axis=-1)[:, None, :]
     local = np.einsum("fba,fjb->fja", rot_y(root[:, 2]), offset)
     return Features(local, root, controls_from_root(root), fps, skeleton)
 
 
-def bvh_features(bvh: BVH, fps: float = 20.0, smoothing_s: float = 0.25, skeleton: Skeleton | None = None) -> Features:
+def bvh_features(bvh: BVH, fps: float = 20.0, smoothing_s: float = 0.25, skeleton: Skeleton | None = None,
+                 root_smoothing_s: float = 0.0) -> Features:
     skeleton = skeleton or Skeleton.from_bvh(bvh)
-    return featurise(world_positions(bvh, skeleton, fps), skeleton, fps, smoothing_s)
+    return featurise(world_positions(bvh, skeleton, fps), skeleton, fps, smoothing_s, root_smoothing_s)
 
 
 def reconstruct(features: Features, start=None) -> np.ndarray:

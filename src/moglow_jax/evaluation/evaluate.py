@@ -95,7 +95,13 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     out_dir.mkdir(parents=True, exist_ok=True)
     loaded = [(Path(r), *load_params(r)) for r in runs]
     cfg0 = loaded[0][1]
-    settings = D.FeatureSettings(cfg0.fps, cfg0.heading_smoothing_s)
+    feature_keys = ("fps", "heading_smoothing_s", "root_smoothing_s")
+    for run, cfg, _, _ in loaded[1:]:
+        if any(getattr(cfg, k) != getattr(cfg0, k) for k in feature_keys):
+            raise ValueError(f"evaluate: {run} was trained on other features than {loaded[0][0]} "
+                             f"({ {k: getattr(cfg, k) for k in feature_keys} } against "
+                             f"{ {k: getattr(cfg0, k) for k in feature_keys} }); evaluate them separately")
+    settings = D.FeatureSettings(cfg0.fps, cfg0.heading_smoothing_s, cfg0.root_smoothing_s)
     clips = _clips(split, data_dir, bvh_dir, settings, max_clips)
     tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10
     toes = [clips[0].features.skeleton.pose_joints.index(n) for n in ("Toes_L", "Toes_R")]

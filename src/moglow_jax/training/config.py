@@ -27,6 +27,9 @@ class TrainConfig:
     seed: int = 0
     fps: float = 20.0
     heading_smoothing_s: float = 0.25
+    #: Smoothing of the root's ground position (s); 0 keeps the hips' projection itself, whose sway makes the
+    #: per-frame control oscillate with the gait (see data.features.root_trajectory).
+    root_smoothing_s: float = 0.0
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -61,9 +64,9 @@ TRAIN_PRESETS = {
                   checkpoint_every=2000, val_every=2000),
     # About an hour for MoGlow on a 2-core CPU (~1.3 steps/s); the baselines are 3-4x faster.
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
-    # The best motion found for a 2-core CPU (the `small` sizes without data dropout): 6,000 steps, about
-    # 72 minutes for MoGlow at the measured 1.4 steps/s (experiments/locomotion/README.md).
-    "cpu": dict(steps=6000, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
+    # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
+    # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
+    "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
                  checkpoint_every=500, val_every=500, val_windows=128),
