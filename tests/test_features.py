@@ -87,3 +87,17 @@ def test_integrate_inverts_controls():
     rng = np.random.default_rng(0)
     root = np.cumsum(rng.normal(size=(50, 3)) * [0.05, 0.05, 0.1], axis=0)
     np.testing.assert_allclose(F.integrate_controls(F.controls_from_root(root), root[0]), root, atol=1e-12)
+
+
+def test_root_smoothing_keeps_reconstruction_and_removes_the_gait_from_the_controls(clip):
+    """With a smoothed root the features still reconstruct the motion exactly, the per-frame control no longer
+    oscillates with the steps (its frame-to-frame change shrinks), and the hips' sway moves into the pose."""
+    _, world, bvh = clip
+    skeleton = F.Skeleton.from_bvh(bvh)
+    plain = F.featurise(world, skeleton, 20.0)
+    smooth = F.featurise(world, skeleton, 20.0, root_smoothing_s=1.0)
+    np.testing.assert_allclose(F.reconstruct(smooth), world, atol=1e-9)
+    wobble = lambda f: np.abs(np.diff(f.controls[:, :2], axis=0)).mean()
+    assert wobble(smooth) < 0.7 * wobble(plain)  # runs: 0.54x; walks far less
+    hips = skeleton.pose_joints.index("Hips")
+    assert np.abs(plain.poses[:, hips, [0, 2]]).max() < 1e-9 < np.abs(smooth.poses[:, hips, [0, 2]]).max()
