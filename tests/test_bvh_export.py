@@ -132,7 +132,7 @@ scene = bpy.context.scene
 start, end = arm.animation_data.action.frame_range
 res = {'frames': int(round(end - start)) + 1, 'fps': scene.render.fps / scene.render.fps_base, 'pos': {}}
 scene.frame_start = int(start)
-for f in (scene.frame_start, scene.frame_start + 10):
+for f in (scene.frame_start, scene.frame_start + 10, scene.frame_start + int(end - start) // 2):
     scene.frame_set(f)
     res['pos'][str(f - scene.frame_start)] = {b.name: list(arm.matrix_world @ b.head) for b in arm.pose.bones}
 json.dump(res, open(out, 'w'))
