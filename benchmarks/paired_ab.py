@@ -1,7 +1,7 @@
 """Paired A/B of the MoGlow training gradient: this tree against another checkout, in one process, alternating.
 
     git worktree add /tmp/base <commit>
-    python benchmarks/paired_ab.py --baseline-src /tmp/base/src --preset paper --set num_steps=4 --batch 100 --pairs 8
+    python benchmarks/paired_ab.py --baseline-src /tmp/base/src --preset paper --set flow_steps=4 --batch 100 --pairs 8
 
 On a shared machine whose speed drifts by up to 2x between minutes, two separate runs cannot resolve a 5%
 change. Here both versions are compiled in the same process and timed call by call, in alternating order

@@ -1,7 +1,7 @@
 """How long the matrix products of one MoGlow training gradient take alone: a floor for the whole gradient.
 
     python benchmarks/product_bound.py --preset paper --batch 100 --out benchmarks/results/product_bound_paper.json
-    taskset -c 0 python benchmarks/product_bound.py --preset paper --set hidden=128 --set num_steps=8 --batch 16
+    taskset -c 0 python benchmarks/product_bound.py --preset paper --set hidden=128 --set flow_steps=8 --batch 16
 
 Every matrix product of the gradient (LSTM conditioner; forward, weight gradients, input gradients; none for
 the conditioning input, which is data) is timed alone at its own shape and layout, after warm-up, and summed
@@ -48,7 +48,7 @@ def products(cfg, batch: int, frames: int):
     h, g, t = cfg.hidden, 4 * cfg.hidden, frames
     n = t * batch
     d, dc, da, do = cfg.pose_dim, cfg.cond_dim, cfg.split, cfg.out_dim
-    k, layers = cfg.num_steps, cfg.num_layers
+    k, layers = cfg.flow_steps, cfg.num_layers
     key = jax.random.PRNGKey(0)
     r = lambda *s: jax.random.normal(key, s, jnp.float32)
     mm = lambda x, w: x @ w
@@ -93,9 +93,9 @@ def main():
     sys.path[:0] = [str(ROOT / "src"), str(ROOT / "benchmarks")]
 
     import jax
+    from run import machine, matmul_gflops, model_cfg, random_model, summary, timed, train_flops_per_frame
 
     from moglow_jax.models import moglow
-    from run import machine, matmul_gflops, model_cfg, random_model, summary, timed, train_flops_per_frame
 
     cfg = model_cfg(args.preset, args.set)
     if cfg.network != "lstm":

@@ -1,7 +1,7 @@
 """moglow-jax benchmark harness: training and sampling throughput, streaming latency, compile time, memory.
 
     python benchmarks/run.py --preset small --what all --out benchmarks/results/small.json
-    python benchmarks/run.py --preset paper --what train --set hidden=128 --set num_steps=8 --batch 32 --frames 70
+    python benchmarks/run.py --preset paper --what train --set hidden=128 --set flow_steps=8 --batch 32 --frames 70
     python benchmarks/run.py --preset small --what scaling --out benchmarks/results/scaling.json
 
 Every figure is measured after warm-up, with ``block_until_ready``; compile time (lower + compile) is
@@ -98,7 +98,7 @@ def flops_per_frame(cfg) -> float:
     else:
         net = in_dim * g * h + h * g * h + (cfg.num_layers - 1) * 2 * h * g * h
     per_step = net + h * cfg.out_dim + d * d
-    return 2.0 * cfg.num_steps * per_step
+    return 2.0 * cfg.flow_steps * per_step
 
 
 def train_flops_per_frame(cfg) -> float:
@@ -106,7 +106,7 @@ def train_flops_per_frame(cfg) -> float:
     gradient, input gradient) except the conditioning part of the first layer, whose input (controls and
     past poses) needs no gradient: 3 x forward minus the one product never formed, ``g @ w_c^T``."""
     g = {"lstm": 4, "gru": 3, "ff": 1}[cfg.network]
-    cond_product = 2.0 * cfg.num_steps * cfg.cond_dim * g * cfg.hidden
+    cond_product = 2.0 * cfg.flow_steps * cfg.cond_dim * g * cfg.hidden
     return 3 * flops_per_frame(cfg) - cond_product
 
 
@@ -125,6 +125,7 @@ def random_model(cfg, batch: int, frames: int):
     """``(poses, controls, params)``: ``batch`` random windows of ``tau + frames + lookahead`` frames and the model
     initialised on them (fixed keys, so every script times the same inputs)."""
     import jax
+
     from moglow_jax.models import moglow
 
     n = frames + cfg.tau + cfg.lookahead
@@ -140,9 +141,10 @@ def build_train_step(cfg, batch: int, frames: int, params=None):
     initialisation): ``(compiled, state, batch, lower_s, compile_s)``. ``compiled(state, batch)`` donates ``state``."""
     import jax
     import jax.numpy as jnp
-    from moglow_jax.training.config import TrainConfig
+
+    from moglow_jax.runs.config import TrainConfig
     from moglow_jax.training.optim import make_optimizer
-    from moglow_jax.training.trainer import data_parallel_step, make_train_step
+    from moglow_jax.training.steps import data_parallel_step, make_train_step
 
     poses, controls, fresh = random_model(cfg, batch, frames)
     params = fresh if params is None else params
@@ -244,11 +246,11 @@ def bench_stream(cfg, calls: int) -> dict:
 
 
 def child(args) -> dict:
-    from moglow_jax.training import trainer
+    from moglow_jax.training import devices
 
     cfg = model_cfg(args.preset, args.set)
     if args.what == "train":  # before any JAX operation, as the CLI does
-        trainer.split_cpu_into_devices(trainer.cpu_devices_for(args.batch, args.devices, hidden=cfg.hidden))
+        devices.split_cpu_into_devices(devices.cpu_devices_for(args.batch, args.devices, hidden=cfg.hidden))
     import jax
 
     from moglow_jax.models import moglow
@@ -292,7 +294,7 @@ def scaling(preset, overrides, repeats, devices="auto", hugepages_on: bool = Tru
     return {
         "window": [run_child(preset, "train", overrides, batch=32, frames=f, **common) for f in (35, 70, 140)],
         "batch": [run_child(preset, "train", overrides, batch=b, frames=70, **common) for b in (16, 32, 100)],
-        "num_steps": [run_child(preset, "train", [*overrides, f"num_steps={k}"], batch=32, frames=70, **common)
+        "flow_steps": [run_child(preset, "train", [*overrides, f"flow_steps={k}"], batch=32, frames=70, **common)
                       for k in (4, 8, 16)],
     }
 
@@ -305,12 +307,12 @@ def plot_scaling(rows: dict, path: Path) -> None:
 
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.3))
     for ax, (key, label, xs) in zip(axes, [("window", "window (frames)", [35, 70, 140]), ("batch", "batch", [16, 32, 100]),
-                                            ("num_steps", "K (flow steps)", [4, 8, 16])]):
+                                            ("flow_steps", "K (flow steps)", [4, 8, 16])]):
         ax.plot(xs, [r["result"]["median_s"] for r in rows[key]], "o-")
         ax.set_xlabel(label)
         ax.set_ylabel("train step (s)")
         ax.grid(alpha=0.3)
-    axes[3].plot([4, 8, 16], [r["result"]["compile_s"] + r["result"]["lower_s"] for r in rows["num_steps"]], "o-")
+    axes[3].plot([4, 8, 16], [r["result"]["compile_s"] + r["result"]["lower_s"] for r in rows["flow_steps"]], "o-")
     axes[3].set_xlabel("K (flow steps)")
     axes[3].set_ylabel("trace + compile (s)")
     axes[3].set_ylim(bottom=0)
@@ -323,7 +325,7 @@ def plot_scaling(rows: dict, path: Path) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="small", help="tiny, small or paper (MoGlow presets)")
-    p.add_argument("--set", action="append", default=[], help="model override key=value (hidden=128, num_steps=8, ...)")
+    p.add_argument("--set", action="append", default=[], help="model override key=value (hidden=128, flow_steps=8, ...)")
     p.add_argument("--what", default="all", help="train, sample, stream, scaling or all")
     p.add_argument("--out", default=None, help="JSON output file")
     p.add_argument("--batch", type=int, default=32, help="training batch (train)")

@@ -1,7 +1,7 @@
 """The same MoGlow training step in PyTorch, timed against moglow-jax's on this machine, alternating in one process.
 
     .venv/bin/pip install torch          # benchmark-only; the library and its tests never import torch
-    .venv/bin/python benchmarks/torch_baseline.py --preset paper --set hidden=128 --set num_steps=8 --batch 32 --pairs 20
+    .venv/bin/python benchmarks/torch_baseline.py --preset paper --set hidden=128 --set flow_steps=8 --batch 32 --pairs 20
     .venv/bin/python benchmarks/torch_baseline.py --preset paper --batch 100 --pairs 4
 
 The issue states the PyTorch reference's times on "a machine like this one", but this machine's speed drifts by
@@ -90,7 +90,7 @@ def _torch_model(cfg, jax_params):
     class MoGlowTorch(nn.Module):
         def __init__(self):
             super().__init__()
-            k = cfg.num_steps
+            k = cfg.flow_steps
             per_step = [{name: _index(value, i) for name, value in jax_params.items()} for i in range(k)]
             self.steps = nn.ModuleList([Step(p) for p in per_step])
 
@@ -135,7 +135,7 @@ def check_same_function(cfg, model, jax_params, poses, controls, keep, rtol: flo
     loss_t.backward()
     pairs = {"loss": (float(loss_j), loss_t.item())}
     last = cfg.num_layers - 1
-    for k in (0, cfg.num_steps - 1):
+    for k in (0, cfg.flow_steps - 1):
         s = model.steps[k]
         pairs[f"step {k} out.w"] = (g["out"]["w"][k], s.out.weight.grad.T)
         pairs[f"step {k} lstm w_hh layer {last}"] = (g["net"][last]["w_hh"][k], getattr(s.lstm, f"weight_hh_l{last}").grad.T)
@@ -157,14 +157,15 @@ def child(args) -> dict:
     sys.path.insert(0, str(ROOT / "src"))
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import run as harness
-    from moglow_jax.training import trainer
+
+    from moglow_jax.training import devices
 
     cfg = harness.model_cfg(args.preset, args.set)
     if cfg.network != "lstm" or cfg.scale_kind != "sigmoid" or cfg.global_dim != 0 or cfg.num_layers < 1:
         raise SystemExit("torch_baseline: the PyTorch model covers the paper's LSTM conditioner with the sigmoid scale "
                          f"and no global conditioning; got network={cfg.network}, scale_kind={cfg.scale_kind}, "
                          f"global_dim={cfg.global_dim}")
-    trainer.split_cpu_into_devices(trainer.cpu_devices_for(args.batch, args.devices, hidden=cfg.hidden))
+    devices.split_cpu_into_devices(devices.cpu_devices_for(args.batch, args.devices, hidden=cfg.hidden))
     import jax
     import numpy as np
     import torch
@@ -289,7 +290,7 @@ def conditioner_timers(cfg, jax_params, model, batch: int, frames: int, only: st
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="paper", help="MoGlow preset (tiny, small, paper)")
-    p.add_argument("--set", action="append", default=[], help="model override key=value (hidden=128, num_steps=8, ...)")
+    p.add_argument("--set", action="append", default=[], help="model override key=value (hidden=128, flow_steps=8, ...)")
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--frames", type=int, default=70, help="predicted frames per window")
     p.add_argument("--pairs", type=int, default=10, help="timed calls of each side, alternating")
@@ -309,10 +310,11 @@ def main():
         return
     sys.path.insert(0, str(ROOT / "src"))
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    import run as harness
-    from moglow_jax import hugepages
-
     import importlib.util
+
+    import run as harness
+
+    from moglow_jax import hugepages
 
     if importlib.util.find_spec("torch") is None:
         raise SystemExit("torch_baseline: PyTorch is not installed in this environment (.venv/bin/pip install torch)")

@@ -22,8 +22,8 @@ def _load(name):
         sys.path.remove(str(BENCHMARKS))
 
 
-@pytest.mark.parametrize("overrides", [{"hidden": 16, "num_steps": 2}, {"hidden": 8, "num_steps": 3, "num_layers": 3, "tau": 4},
-                                       {"hidden": 12, "num_steps": 1, "num_layers": 1, "lookahead": 2}])
+@pytest.mark.parametrize("overrides", [{"hidden": 16, "flow_steps": 2}, {"hidden": 8, "flow_steps": 3, "num_layers": 3, "tau": 4},
+                                       {"hidden": 12, "flow_steps": 1, "num_layers": 1, "lookahead": 2}])
 def test_product_inventory_accounts_for_every_counted_flop(overrides):
     # product_bound times each product of a training gradient; its list must hold exactly the FLOPs that the
     # harness counts from the shapes (run.train_flops_per_frame), or the floor it reports is not the gradient's.

@@ -9,7 +9,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from moglow_jax.data.bvh import BVH, BVHError, CHANNEL_NAMES, Joint, format_bvh, forward_kinematics, parse_bvh, read_bvh, write_bvh
+from moglow_jax.data.bvh import (
+    BVH,
+    CHANNEL_NAMES,
+    BVHError,
+    Joint,
+    format_bvh,
+    forward_kinematics,
+    parse_bvh,
+    read_bvh,
+    write_bvh,
+)
 
 from .conftest import DATA_DIR
 

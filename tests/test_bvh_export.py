@@ -14,9 +14,10 @@ import pytest
 from moglow_jax.data import dataset as D
 from moglow_jax.data.bvh import read_bvh
 from moglow_jax.data.features import reconstruct, resample
-from moglow_jax.data.rig import Rig, RigError, capture_rig, load_rig
+from moglow_jax.data.rig import RigError, capture_rig, load_rig
 from moglow_jax.synthesis import inverse_kinematics as ik
 from moglow_jax.synthesis.bvh_export import export_samples
+
 
 @pytest.fixture(scope="module")
 def rig_and_clip(data_dir):

@@ -12,7 +12,7 @@ from moglow_jax.models import fixed_glow as fg
 from .conftest import x64_context
 from .helpers import perturb
 
-SMALL = fg.FixedGlowConfig(pose_dim=5, control_dim=2, num_levels=3, num_steps=2, hidden=6, window=8)
+SMALL = fg.FixedGlowConfig(pose_dim=5, control_dim=2, num_levels=3, flow_steps=2, hidden=6, window=8)
 
 
 def make(cfg, batch=3, frames=8, seed=0, dtype=jnp.float32):

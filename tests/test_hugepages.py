@@ -90,9 +90,12 @@ def test_reexec_replaces_the_process_once():
             "hugepages.reexec_with_hugepages(); print(os.environ.get('GLIBC_TUNABLES'))")
     env = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", hugepages.SWITCH)}
     env["PYTHONPATH"] = SRC
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
-    # The first image prints "start" and is replaced; the second prints "start" again and continues.
-    assert out == ["start", "start", "glibc.malloc.hugetlb=1"]
-    env[hugepages.SWITCH] = "0"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["start", "None"]
+    run = lambda *args: subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True,
+                                       check=True).stdout.split()
+    assert run() == ["start", "None"]  # opt-in: nothing asked, nothing done
+    # Asked for by the flag: the first image prints "start" and is replaced; the second prints "start" again.
+    assert run("--hugepages") == ["start", "start", "glibc.malloc.hugetlb=1"]
+    env[hugepages.SWITCH] = "1"
+    assert run() == ["start", "start", "glibc.malloc.hugetlb=1"]
+    env[hugepages.SWITCH] = "0"  # refused: the flag does nothing
+    assert run("--hugepages") == ["start", "None"]

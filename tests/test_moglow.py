@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from moglow_jax.models import moglow as mg
+from moglow_jax.models import moglow_generation
 
 from .helpers import perturb
 
-TINY = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, lookahead=0, num_steps=3, hidden=8, dropout=0.5)
+TINY = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, lookahead=0, flow_steps=3, hidden=8, dropout=0.5)
 
 
 def make(cfg, batch=2, frames=12, seed=0, scale=0.1):
@@ -89,7 +90,7 @@ def test_generation_layouts_agree(name, monkeypatch):
         latents = jax.random.normal(jax.random.PRNGKey(8), (2, 15 - cfg.tau, cfg.pose_dim), jnp.float64)
         decode = lambda: mg.sample_from_latents(cfg, params, latents, controls, poses[:, : cfg.tau], g)
         hoisted = decode()
-        monkeypatch.setattr(mg, "_HOIST_MAX_BATCH", 0)
+        monkeypatch.setattr(moglow_generation, "HOIST_MAX_BATCH", 0)
         in_loop = decode()
         np.testing.assert_allclose(hoisted, in_loop, rtol=1e-10, atol=1e-10)
         full = jnp.concatenate([poses[:, : cfg.tau], in_loop], axis=1)
@@ -143,7 +144,7 @@ def test_fresh_model_nll_by_hand(kind):
     and the coupling outputs zero, so on the init batch
     NLL/dim = 0.5 log(2 pi) + 0.5 m2 + mean_c log(std_c) - (D_b / D) log s,
     with s = 1 (additive) or sigmoid(2) + 1e-6, and m2 the mean square of z (1 when additive)."""
-    cfg = replace(TINY, num_steps=1, scale_kind=kind, pose_dim=6)
+    cfg = replace(TINY, flow_steps=1, scale_kind=kind, pose_dim=6)
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     poses = jax.random.normal(k1, (16, 20, 6)) * jnp.array([1.0, 2.0, 0.5, 3.0, 1.5, 0.7]) + 0.3
     controls = jax.random.normal(k2, (16, 20, 3))
@@ -220,7 +221,7 @@ def test_bad_inputs_raise_clear_errors():
 @pytest.mark.parametrize("network", ["lstm", "gru"])
 def test_wavefront_schedule_equals_sequential(network):
     """The optimised training schedule computes exactly the sequential one (values and gradients)."""
-    cfg = replace(TINY, network=network, num_steps=4, schedule="wavefront")
+    cfg = replace(TINY, network=network, flow_steps=4, schedule="wavefront")
     params, poses, controls, _ = make(cfg, frames=14)
     seq = replace(cfg, schedule="sequential")
     f = lambda c: jax.jit(jax.value_and_grad(lambda p: mg.nll(c, p, poses, controls, dropout_key=jax.random.PRNGKey(1))))(params)

@@ -63,7 +63,7 @@ def test_moglow_training_gradients_equal_autodiff(monkeypatch):
     """End to end: the MoGlow loss and its gradients with the fused LSTM backward and the hand-written projection
     gradients equal plain autodiff."""
     with x64_context():
-        cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, num_steps=3, hidden=8, dropout=0.5)
+        cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, flow_steps=3, hidden=8, dropout=0.5)
         k = jax.random.split(jax.random.PRNGKey(2), 4)
         poses = jax.random.normal(k[0], (2, 12, 7), jnp.float64)
         controls = jax.random.normal(k[1], (2, 12, 3), jnp.float64)
@@ -124,7 +124,7 @@ def test_encode_keeps_gradients_through_the_conditioning(monkeypatch):
     """Only the training loss treats the conditioning as data: ``encode`` (no stop_gradient) still differentiates
     through the controls and past poses, equal to plain autodiff."""
     with x64_context():
-        cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, num_steps=2, hidden=8)
+        cfg = mg.MoGlowConfig(pose_dim=7, control_dim=3, tau=3, flow_steps=2, hidden=8)
         k = jax.random.split(jax.random.PRNGKey(6), 4)
         poses = jax.random.normal(k[0], (2, 10, 7), jnp.float64)
         controls = jax.random.normal(k[1], (2, 10, 3), jnp.float64)
@@ -144,7 +144,7 @@ def test_gru_and_ff_moglow_keep_forward_mode(network):
     """Only the LSTM path uses hand-written reverse-mode rules: with a GRU or feed-forward conditioner the MoGlow
     latent still has a forward-mode Jacobian (jacfwd), equal to the reverse-mode one."""
     with x64_context():
-        cfg = mg.MoGlowConfig(pose_dim=6, control_dim=2, tau=2, num_steps=2, hidden=5, network=network)
+        cfg = mg.MoGlowConfig(pose_dim=6, control_dim=2, tau=2, flow_steps=2, hidden=5, network=network)
         k = jax.random.split(jax.random.PRNGKey(7), 4)
         poses = jax.random.normal(k[0], (1, 6, 6), jnp.float64)
         controls = jax.random.normal(k[1], (1, 6, 2), jnp.float64)

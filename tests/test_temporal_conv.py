@@ -18,7 +18,7 @@ from .conftest import x64_context
 from .helpers import perturb
 
 # Three blocks (dilations 1, 2, 4, receptive field 8) over 14 predicted frames: the deepest buffer wraps.
-CFG = mg.MoGlowConfig(pose_dim=6, control_dim=2, tau=2, num_steps=2, hidden=5, num_layers=3, network="tcn",
+CFG = mg.MoGlowConfig(pose_dim=6, control_dim=2, tau=2, flow_steps=2, hidden=5, num_layers=3, network="tcn",
                       dropout=0.0)
 FRAMES = 16
 
@@ -40,7 +40,7 @@ def test_parallel_training_pass_equals_streaming_in_float64(cfg):
         params, poses, controls = make64(cfg)
         scanned = mg.frame_log_likelihood(cfg, params, poses, controls)
         state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau])
-        assert state.h.shape == (cfg.num_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
+        assert state.h.shape == (cfg.flow_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
         streamed = []
         for t in range(cfg.tau, FRAMES):
             lp, _, state = mg.log_prob_step(cfg, params, state, poses[:, t], controls[:, t])

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 from moglow_jax import cli
+from moglow_jax.runs import build_config, load_params
 from moglow_jax.training import trainer
-from moglow_jax.training.config import build_config
 from moglow_jax.training.optim import noam_schedule
+from moglow_jax.training.steps import make_train_step
 
-QUICK = ["steps=6", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "num_steps=2", "val_every=3",
+QUICK = ["steps=6", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "flow_steps=2", "val_every=3",
          "val_windows=8", "checkpoint_every=2", "log_every=1", "warmup=3"]
 HERE = Path(__file__).resolve().parent
 
@@ -60,13 +61,13 @@ def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(data_dir, cache, t
     cfg = build_config("tiny", QUICK + ["peak_lr=1e30", "clip_value=0", "clip_norm=0", "warmup=1"])
     with pytest.raises(trainer.TrainingError, match="non-finite"):
         trainer.train(cfg, tmp_path / "boom", data_dir, progress=False)
-    cfg_params, params, _ = trainer.load_params(tmp_path / "boom")
+    cfg_params, params, _ = load_params(tmp_path / "boom")
     assert all(np.all(np.isfinite(np.asarray(p))) for p in jax.tree_util.tree_leaves(params))
 
 
 def test_configuration_overrides_and_errors():
-    cfg = build_config("tiny", ["hidden=12", "model.num_steps=3", "steps=7", "mirror=false"])
-    assert (cfg.model.hidden, cfg.model.num_steps, cfg.steps, cfg.mirror) == (12, 3, 7, False)
+    cfg = build_config("tiny", ["hidden=12", "model.flow_steps=3", "steps=7", "mirror=false"])
+    assert (cfg.model.hidden, cfg.model.flow_steps, cfg.steps, cfg.mirror) == (12, 3, 7, False)
     with pytest.raises(ValueError, match="unknown setting 'hiden'"):
         build_config("tiny", ["hiden=3"])
     with pytest.raises(ValueError, match="key=value"):
@@ -76,7 +77,7 @@ def test_configuration_overrides_and_errors():
     paper = build_config("paper")
     assert (paper.batch_size, paper.steps, paper.peak_lr, paper.warmup, paper.floor_lr, paper.clip_value, paper.clip_norm) == (
         100, 80_000, 1e-3, 1000, 1e-4, 5.0, 100.0)
-    assert paper.model.hidden == 512 and paper.model.num_steps == 16
+    assert paper.model.hidden == 512 and paper.model.flow_steps == 16
 
 
 def test_noam_schedule_shape():
@@ -122,7 +123,7 @@ def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, t
 def test_cpu_device_count_choice_and_errors():
     import jax
 
-    from moglow_jax.training.trainer import TrainingError, cpu_devices_for, split_cpu_into_devices
+    from moglow_jax.training.devices import DeviceError, cpu_devices_for, split_cpu_into_devices
 
     cores = len(os.sched_getaffinity(0))
     auto = cpu_devices_for(32)  # a divisor of the batch, at most one device per core, every core if it can
@@ -132,9 +133,9 @@ def test_cpu_device_count_choice_and_errors():
     assert cpu_devices_for(32, "4", processes=2) == 4
     assert cpu_devices_for(100, hidden=512) == 1 and cpu_devices_for(100, "2", hidden=512) == 2  # paper: one device
     assert cpu_devices_for(32, hidden=128) == cpu_devices_for(32)
-    with pytest.raises(TrainingError, match="divide the per-process batch of 16"):
+    with pytest.raises(DeviceError, match="divide the per-process batch of 16"):
         cpu_devices_for(32, 3, processes=2)
-    with pytest.raises(TrainingError, match="whole number or 'auto'"):
+    with pytest.raises(DeviceError, match="whole number or 'auto'"):
         cpu_devices_for(32, "two")
     jax.devices()  # backends are up in this process: too late to split, and it says so
     assert split_cpu_into_devices(2) == 0 and split_cpu_into_devices(1) == 1
@@ -204,9 +205,9 @@ def test_train_step_compiles_once():
     from moglow_jax.models import moglow
     from moglow_jax.training.optim import make_optimizer
 
-    cfg = build_config("tiny", ["hidden=8", "num_steps=2"])
+    cfg = build_config("tiny", ["hidden=8", "flow_steps=2"])
     opt = make_optimizer(1e-3, 10, 1e-4, 5.0, 100.0)
-    step = jax.jit(trainer.make_train_step(cfg, opt), donate_argnums=0)
+    step = jax.jit(make_train_step(cfg, opt), donate_argnums=0)
     poses = jax.random.normal(jax.random.PRNGKey(0), (4, 20, 63))
     controls = jax.random.normal(jax.random.PRNGKey(1), (4, 20, 3))
     params = moglow.init(cfg.model, jax.random.PRNGKey(2), poses, controls)

@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 from moglow_jax.data import dataset as D
-from moglow_jax.synthesis.generate import generate_poses
+from moglow_jax.runs import load_params
 from moglow_jax.synthesis import paths
-from moglow_jax.training.trainer import load_params
+from moglow_jax.synthesis.generate import generate_poses
 
 
 def main(argv=None) -> int:

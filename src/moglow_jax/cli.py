@@ -13,17 +13,17 @@ def _add_config_args(p):
     p.add_argument("--preset", default="small", help="model and training preset: demo (minutes), cpu (the best 2-core recipe), small, paper (for an accelerator) or tiny (tests); default small")
     p.add_argument("--model-type", default="moglow", help="moglow (default), fixed (fixed-length Glow), lstm_mse or lstm_gauss (baselines)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a training setting (steps=1000) or a model setting (hidden=64, model.num_steps=4); repeatable")
+                   help="override a training setting (steps=1000) or a model setting (hidden=64, flow_steps=4: the model's flow steps, not training steps); repeatable")
     p.add_argument("--data", default=None, help="dataset folder (default $MOGLOW_DATA, else ../shared/data/bandai-locomotion)")
 
 
 def cmd_train(args) -> int:
-    from .training import trainer
-    from .training.config import TrainConfig, build_config
+    from .runs import Run, build_config
+    from .training import devices, trainer
 
     run = Path(args.run)
     if args.resume:
-        cfg = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+        cfg = Run(run).config()
     else:
         cfg = build_config(args.preset, args.overrides, args.model_type)
     distributed = bool(args.coordinator or os.environ.get("JAX_COORDINATOR_ADDRESS"))
@@ -31,8 +31,8 @@ def cmd_train(args) -> int:
     if not distributed or args.cpu_devices != "auto":
         processes = int(args.num_processes or os.environ.get("JAX_NUM_PROCESSES", 1)) if distributed else 1
         hidden = getattr(cfg.model, "hidden", None)
-        trainer.split_cpu_into_devices(trainer.cpu_devices_for(cfg.batch_size, args.cpu_devices, processes, hidden))
-    trainer.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        devices.split_cpu_into_devices(devices.cpu_devices_for(cfg.batch_size, args.cpu_devices, processes, hidden))
+    devices.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     print(f"training {cfg.model_type} ({cfg.preset}) for {cfg.steps} steps into {run}", file=sys.stderr)
     out = trainer.train(cfg, run, args.data, resume=args.resume, progress=not args.quiet)
     print(json.dumps({k: v for k, v in out.items() if k != "state"}))
@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="on a CPU, train data-parallel over N XLA devices, one batch slice each (default auto: the "
                         "largest divisor of the batch up to the number of cores while batch x hidden <= 16384, "
                         "else 1; 1 for a single device). Ignored on GPUs")
+    t.add_argument("--hugepages", action="store_true",
+                   help="ask glibc for huge pages for XLA's CPU buffers (Linux, glibc >= 2.35): the command re-executes "
+                        "itself once; a few per cent faster per step (benchmarks/README.md). Or MOGLOW_JAX_HUGEPAGES=1")
     t.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port (or $JAX_COORDINATOR_ADDRESS)")
     t.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes (or $JAX_NUM_PROCESSES)")
     t.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index (or $JAX_PROCESS_ID)")
@@ -160,17 +163,18 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
+    except (ValueError, FileNotFoundError, RuntimeError, OSError) as e:
         print(f"moglow-jax {args.command}: error: {e}", file=sys.stderr)
         return 2
 
 
 def console_main() -> int:
-    """The ``moglow-jax`` command: first re-executes itself with huge pages for XLA's CPU buffers where the machine
-    supports them (:mod:`moglow_jax.hugepages`; ``MOGLOW_JAX_HUGEPAGES=0`` turns it off), then runs :func:`main`."""
-    from . import hugepages
+    """The ``moglow-jax`` command: :func:`main`, after re-executing itself with huge pages for XLA's CPU buffers
+    when asked (``--hugepages`` or ``MOGLOW_JAX_HUGEPAGES=1``; :mod:`moglow_jax.hugepages`)."""
+    if "--hugepages" in sys.argv[1:] or os.environ.get("MOGLOW_JAX_HUGEPAGES") == "1":
+        from . import hugepages
 
-    hugepages.reexec_with_hugepages()
+        hugepages.reexec_with_hugepages()
     return main()
 
 

@@ -2,15 +2,16 @@
 
 Why: on the CPU, XLA allocates each large buffer of a compiled step (activations, the residuals the backward pass
 reads) with ``malloc``, which maps fresh memory for it; the kernel then faults in and zeroes every 4 KiB page on
-first touch, on every training step (about 1.2 GB of faults per `paper` step with K 4). glibc's tunable
+first touch, on every training step. glibc's tunable
 ``glibc.malloc.hugetlb=1`` makes ``malloc`` ask for transparent huge pages (``madvise(MADV_HUGEPAGE)``): 2 MiB
 pages, 512 times fewer faults. Results do not change (same arithmetic, same buffers); only the page size does.
-Measured in ``benchmarks/README.md``.
+The gain is measured in ``benchmarks/README.md`` (a few per cent per training step on the CPU).
 
-glibc reads tunables once, when a process starts, so the setting must be in the environment before Python starts:
+It is opt-in. glibc reads tunables once, when a process starts, so the setting must be in the environment before
+Python starts:
 
-* the ``moglow-jax`` command re-executes itself with it (:func:`reexec_with_hugepages`; set
-  ``MOGLOW_JAX_HUGEPAGES=0`` to turn that off);
+* ``moglow-jax train --hugepages`` (or ``MOGLOW_JAX_HUGEPAGES=1`` for any ``moglow-jax`` command) re-executes
+  the command once with it (:func:`reexec_with_hugepages`);
 * :func:`environment` gives an environment with it for subprocesses (the benchmark harness uses it);
 * in your own scripts: ``export GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` before ``python``.
 
@@ -26,8 +27,10 @@ import sys
 from collections.abc import Mapping, Sequence
 
 TUNABLE = "glibc.malloc.hugetlb"
-#: Set to ``0`` to keep the system's page size (no re-execution, no tunable added).
+#: ``1``: every ``moglow-jax`` command asks for huge pages; ``0``: never, not even in :func:`environment`.
 SWITCH = "MOGLOW_JAX_HUGEPAGES"
+#: The command-line flag that asks for them.
+FLAG = "--hugepages"
 THP_MODE_FILE = "/sys/kernel/mm/transparent_hugepage/enabled"
 
 
@@ -86,16 +89,19 @@ def active(environ: Mapping[str, str] | None = None) -> bool:
     return any(name == TUNABLE and value not in ("", "0") for _, name, value in _entries(environ.get("GLIBC_TUNABLES")))
 
 
-def wanted(environ: Mapping[str, str] | None = None) -> bool:
+def wanted(environ: Mapping[str, str] | None = None, argv: Sequence[str] = ()) -> bool:
+    """Whether a ``moglow-jax`` command should re-execute itself with huge pages: asked for (``--hugepages`` in
+    ``argv`` or ``MOGLOW_JAX_HUGEPAGES=1``), not refused (``MOGLOW_JAX_HUGEPAGES=0``), and supported here."""
     environ = os.environ if environ is None else environ
-    return environ.get(SWITCH, "1") != "0" and supported()
+    asked = environ.get(SWITCH) == "1" or FLAG in argv
+    return asked and environ.get(SWITCH) != "0" and supported()
 
 
 def environment(environ: Mapping[str, str] | None = None, enable: bool = True) -> dict[str, str]:
     """A copy of ``environ`` (default: ``os.environ``) for a child process: with the tunable added when ``enable``
     and this machine supports it, with any huge-page tunable removed when not ``enable``."""
     env = dict(os.environ if environ is None else environ)
-    if enable and wanted(env):
+    if enable and env.get(SWITCH) != "0" and supported():
         env["GLIBC_TUNABLES"] = with_tunable(env.get("GLIBC_TUNABLES"))
     elif not enable and "GLIBC_TUNABLES" in env:
         kept = [e for e, name, _ in _entries(env["GLIBC_TUNABLES"]) if name != TUNABLE]
@@ -106,15 +112,17 @@ def environment(environ: Mapping[str, str] | None = None, enable: bool = True) -
     return env
 
 
-def reexec_with_hugepages(argv: Sequence[str] | None = None) -> None:
-    """Replace this process by the same command with the tunable set, if it is wanted and not yet set.
+def reexec_with_hugepages(argv: Sequence[str] | None = None, force: bool = False) -> None:
+    """Replace this process by the same command with the tunable set, if it is wanted (:func:`wanted` on
+    ``sys.argv``, or ``force``) and not yet set.
 
     Call it first thing in a program's entry point, before anything allocates much: the process image is
     replaced (same PID, same open files), so nothing done before the call survives. Returns when there is
-    nothing to do (already set, turned off with ``MOGLOW_JAX_HUGEPAGES=0``, or not supported here) or when the
-    interpreter cannot be re-executed.
+    nothing to do (already set, not asked for, turned off with ``MOGLOW_JAX_HUGEPAGES=0``, or not supported here)
+    or when the interpreter cannot be re-executed.
     """
-    if active() or not wanted() or not sys.executable:
+    asked = (force and os.environ.get(SWITCH) != "0" and supported()) or wanted(argv=sys.argv[1:])
+    if active() or not asked or not sys.executable:
         return
     argv = list(sys.orig_argv if argv is None else argv)
     sys.stdout.flush()

@@ -189,7 +189,7 @@ class Normaliser:
         self.constant = np.asarray(self.constant, bool)
 
     @classmethod
-    def fit(cls, clips: list[Clip], eps: float = 1e-4) -> "Normaliser":
+    def fit(cls, clips: list[Clip], eps: float = 1e-4) -> Normaliser:
         poses = np.concatenate([c.features.pose_vectors() for c in clips])
         controls = np.concatenate([c.features.controls for c in clips])
         std = poses.std(0)
@@ -221,7 +221,7 @@ class Normaliser:
         return {k: np.asarray(v).tolist() for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Normaliser":
+    def from_dict(cls, d: dict) -> Normaliser:
         return cls(**{k: np.asarray(v, np.float64) for k, v in d.items()})
 
 

@@ -38,7 +38,7 @@ class Skeleton:
     right_hip: str = "UpperLeg_R"
 
     @classmethod
-    def from_bvh(cls, bvh: BVH, **kwargs) -> "Skeleton":
+    def from_bvh(cls, bvh: BVH, **kwargs) -> Skeleton:
         """All joints that are not End Sites, minus a static top root (as ``joint_Root`` of the shared data)."""
         names = [j.name for j in bvh.joints if not j.end_site]
         top = bvh.joints[0]

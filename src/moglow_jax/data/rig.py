@@ -46,7 +46,7 @@ class Rig:
             raise RigError(f"rig: units_per_metre and fps must be > 0, got {self.units_per_metre}, {self.fps}")
 
     @classmethod
-    def from_bvh(cls, bvh: BVH, pose_joints, units_per_metre: float = 100.0, trajectory_joint: str = "Hips") -> "Rig":
+    def from_bvh(cls, bvh: BVH, pose_joints, units_per_metre: float = 100.0, trajectory_joint: str = "Hips") -> Rig:
         """The hierarchy of ``bvh`` with its first frame's channel values as the static ones. The frame rate is
         rounded to 1/1000 fps (files store a rounded frame time: ``0.033333`` s means 30 fps)."""
         return cls(tuple(bvh.joints), tuple(float(v) for v in bvh.motion[0]), float(units_per_metre), round(bvh.fps, 3),
@@ -77,7 +77,7 @@ class Rig:
                 "pose_joints": list(self.pose_joints), "trajectory_joint": self.trajectory_joint}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Rig":
+    def from_dict(cls, d: dict) -> Rig:
         joints = tuple(Joint(j["name"], int(j["parent"]), tuple(float(v) for v in j["offset"]), tuple(j["channels"]),
                              bool(j.get("end_site", False))) for j in d["joints"])
         return cls(joints, tuple(float(v) for v in d["static_values"]), float(d["units_per_metre"]), float(d["fps"]),

@@ -21,7 +21,9 @@ import numpy as np
 from ..data import dataset as D
 from ..data.features import place_poses
 from ..models import registry
+from ..runs.run_dir import load_params
 from . import metrics as M
+from .likelihood import evaluate_windows
 
 NLL_FRAMES = 64
 
@@ -46,14 +48,12 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
     for the whole evaluation): controls after a clip's end repeat its last control, and, the rollout being
     causal, frames after the end never influence the frames kept. Their latents come from one key per seed.
     The fixed-length model samples each clip on its own (its windows see the whole clip's controls)."""
-    from ..models import baselines, fixed_glow, moglow
-
-    m = cfg.model
+    m, spec = cfg.model, registry.spec(cfg.model_type)
     xs = [normaliser.poses(c.features.pose_vectors()).astype(np.float32) for c in clips]
     cs = [normaliser.controls(c.features.controls).astype(np.float32) for c in clips]
-    if cfg.model_type == "fixed":
-        outs = [fixed_glow.sample_long(m, params, jax.random.PRNGKey(seed + i), jnp.broadcast_to(c, (samples,) + c.shape),
-                                       temperature)[:, tau:] for i, c in enumerate(cs)]
+    if not spec.autoregressive:
+        outs = [spec.sample_long(m, params, jax.random.PRNGKey(seed + i), jnp.broadcast_to(c, (samples,) + c.shape),
+                                 temperature)[:, tau:] for i, c in enumerate(cs)]
     else:
         longest = max(len(c) for c in cs)
         # Lookahead models see lambda controls past the last frame: the last control, repeated.
@@ -61,12 +61,11 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         controls = jnp.asarray(np.repeat(np.stack([pad(c) for c in cs]), samples, axis=0))
         x0 = jnp.asarray(np.repeat(np.stack([x[: m.tau] for x in xs]), samples, axis=0))
         n = longest - m.tau
-        fn = moglow.sample if cfg.model_type == "moglow" else baselines.sample
-        rolled = jax.jit(lambda p, k: fn(m, p, k, controls, x0, temperature, n))(params, jax.random.PRNGKey(seed))
+        rolled = jax.jit(lambda p, k: spec.rollout(m, p, k, controls, x0, temperature, n))(params, jax.random.PRNGKey(seed))
         rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
         outs = [rolled[i, :, tau - m.tau : len(c) - m.tau] for i, c in enumerate(cs)]
     result = []
-    for out, x in zip(outs, xs):
+    for out in outs:
         poses = normaliser.unposes(np.asarray(out, np.float64))
         poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]
         result.append(poses.reshape(samples, poses.shape[1], -1, 3))
@@ -89,8 +88,6 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     the deterministic LSTM ignores it."""
     if not (math.isfinite(temperature) and temperature >= 0):
         raise ValueError(f"evaluate: temperature must be a finite number >= 0, got {temperature}")
-    from ..training.trainer import evaluate_windows, load_params
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     loaded = [(Path(r), *load_params(r)) for r in runs]
@@ -116,10 +113,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         row = {}
         windows = D.all_windows(clips, normaliser, tau + NLL_FRAMES)
         if spec.eval_nll is not None:
-            if cfg.model_type == "fixed":
-                windows = {k: (v[:, tau:] if k in ("poses", "controls") else v) for k, v in windows.items()}
-            else:
-                windows = {k: (v[:, tau - cfg.model.tau :] if k in ("poses", "controls") else v) for k, v in windows.items()}
+            skip = tau - spec.context_frames(cfg.model)  # every model scores the same last NLL_FRAMES frames
+            windows = {k: (v[:, skip:] if k in ("poses", "controls") else v) for k, v in windows.items()}
             nll = evaluate_windows(cfg, params, windows)
             row["nll_nats_per_dim"] = nll
             row["bits_per_frame"] = nll * cfg.model.pose_dim / math.log(2)

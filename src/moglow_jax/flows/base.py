@@ -104,3 +104,14 @@ def trainable_mask(params: Params) -> Params:
         return not any(getattr(p, "key", None) in FROZEN_KEYS for p in path)
 
     return jax.tree_util.tree_map_with_path(mark, params)
+
+
+def standard_normal_log_prob(z: Array) -> Array:
+    """``sum_i log N(z_i; 0, 1)`` over the last axis."""
+    return -0.5 * jnp.sum(z**2, axis=-1) - 0.5 * z.shape[-1] * jnp.log(2.0 * jnp.pi).astype(z.dtype)
+
+
+def log_prob(flow: Bijector, params: Params, x: Array, context: Array | None = None) -> Array:
+    """Exact ``log p(x) = log N(f^{-1}(x); 0, I) + log|det df^{-1}/dx|`` under ``flow`` with a standard normal base."""
+    z, log_det = flow.inverse(params, x, context)
+    return standard_normal_log_prob(z) + log_det

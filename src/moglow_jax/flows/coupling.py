@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Any, Literal
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from .base import Array, Params, check_context, check_input
-from .conditioners import MLP
 
 ScaleKind = Literal["sigmoid", "exp", "additive"]
 
@@ -70,14 +69,15 @@ class AffineCoupling:
     """
 
     dim: int
-    conditioner: nn.Module
+    conditioner: Any  # a Flax module: apply(variables, inputs, context)
     context_dim: int = 0
     scale_kind: ScaleKind = "sigmoid"
     clamp: float = 2.0
 
     @classmethod
-    def with_mlp(cls, dim: int, context_dim: int = 0, hidden: Sequence[int] = (64, 64), **kwargs) -> "AffineCoupling":
+    def with_mlp(cls, dim: int, context_dim: int = 0, hidden: Sequence[int] = (64, 64), **kwargs) -> AffineCoupling:
         """A coupling with an :class:`MLP` conditioner of the right output size."""
+        from .conditioners import MLP  # Flax is imported only by the couplings that use a Flax network
         kind = kwargs.get("scale_kind", "sigmoid")
         out = (dim - dim // 2) * (1 if kind == "additive" else 2)
         return cls(dim, MLP(out_dim=out, hidden=tuple(hidden)), context_dim, **kwargs)

@@ -16,7 +16,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)  # TFP, under distrax, warns at import
     import distrax
 
-from .base import Array, Bijector, Params
+from .base import Array, Bijector, Params, log_prob, standard_normal_log_prob  # noqa: F401  (re-exported)
 
 
 class DistraxBijector(distrax.Bijector):
@@ -43,14 +43,3 @@ def as_distribution(flow: Bijector, params: Params, context: Array | None = None
     """The flow pushed forward from a standard normal base of dimension ``flow.dim``."""
     base = distrax.MultivariateNormalDiag(jnp.zeros(flow.dim, dtype), jnp.ones(flow.dim, dtype))
     return distrax.Transformed(base, to_distrax(flow, params, context))
-
-
-def standard_normal_log_prob(z: Array) -> Array:
-    """``sum_i log N(z_i; 0, 1)`` over the last axis."""
-    return -0.5 * jnp.sum(z**2, axis=-1) - 0.5 * z.shape[-1] * jnp.log(2.0 * jnp.pi).astype(z.dtype)
-
-
-def log_prob(flow: Bijector, params: Params, x: Array, context: Array | None = None) -> Array:
-    """Exact ``log p(x)`` under ``flow`` with a standard normal base (our own, without distrax)."""
-    z, log_det = flow.inverse(params, x, context)
-    return standard_normal_log_prob(z) + log_det

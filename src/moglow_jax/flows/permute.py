@@ -24,12 +24,12 @@ class Permute:
         object.__setattr__(self, "_inverse_order", tuple(int(i) for i in np.argsort(self.order)))
 
     @classmethod
-    def reverse(cls, dim: int) -> "Permute":
+    def reverse(cls, dim: int) -> Permute:
         """Reverse the channel order (Glow's "reverse" option)."""
         return cls(dim, tuple(range(dim - 1, -1, -1)))
 
     @classmethod
-    def shuffle(cls, dim: int, seed: int) -> "Permute":
+    def shuffle(cls, dim: int, seed: int) -> Permute:
         """A fixed random permutation drawn from ``numpy.random.default_rng(seed)``."""
         return cls(dim, tuple(int(i) for i in np.random.default_rng(seed).permutation(dim)))
 

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import moglow, recurrent
+from . import recurrent, windows
 
 
 @dataclass(frozen=True)
@@ -33,17 +33,10 @@ class BaselineConfig:
 
     @property
     def cond_dim(self) -> int:
-        return self.tau * self.pose_dim + (self.tau + self.lookahead + 1) * self.control_dim + self.global_dim
+        return windows.cond_dim(self)
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def _as_moglow(cfg: BaselineConfig) -> moglow.MoGlowConfig:
-    """MoGlow's conditioning helpers, with the same tau/lambda/dims."""
-    return moglow.MoGlowConfig(pose_dim=cfg.pose_dim, control_dim=cfg.control_dim, tau=cfg.tau, lookahead=cfg.lookahead,
-                               num_steps=1, hidden=cfg.hidden, num_layers=cfg.num_layers, dropout=cfg.dropout,
-                               global_dim=cfg.global_dim)
 
 
 def init(cfg: BaselineConfig, key, poses=None, controls=None, dtype=jnp.float32):
@@ -61,12 +54,9 @@ def _outputs(cfg, params, cond):
 
 def loss(cfg: BaselineConfig, params, poses, controls, global_cond=None, pose_keep=None):
     """Training objective: MSE per dimension (``mse``) or Gaussian NLL in nats per dimension (``gauss``)."""
-    m = _as_moglow(cfg)
-    poses, controls, g = moglow._check_window(m, poses, controls, global_cond)
-    t = poses.shape[1] - cfg.tau - cfg.lookahead
-    cond = lax.stop_gradient(moglow.conditioning(m, poses, controls, g, pose_keep))
+    poses, controls, g = windows.check_window(cfg, poses, controls, global_cond, model=_NAME)
+    x, cond = windows.training_conditioning(cfg, poses, controls, g, pose_keep)
     out = _outputs(cfg, params, cond)
-    x = poses[:, cfg.tau : cfg.tau + t]
     if cfg.output == "mse":
         return jnp.mean((out - x) ** 2)
     mu, log_sigma = out[..., 0::2], out[..., 1::2]
@@ -75,28 +65,28 @@ def loss(cfg: BaselineConfig, params, poses, controls, global_cond=None, pose_ke
 
 def sample(cfg: BaselineConfig, params, key, controls, initial_poses, temperature=1.0, num_frames=None, global_cond=None):
     """Autoregressive rollout (one ``lax.scan``); ``mse`` ignores the key and temperature."""
-    m = _as_moglow(cfg)
     num_frames = num_frames or controls.shape[1] - cfg.tau - cfg.lookahead
-    state, future = moglow._rollout_inputs(m, controls, initial_poses, num_frames, global_cond)
+    history, future = windows.rollout_inputs(cfg, controls, initial_poses, num_frames, global_cond, model=_NAME)
     net = params["net"]
 
     def body(carry, xs):
-        state, h, c = carry
+        history, h, c = carry
         control, k = xs
-        cond, ctrl = moglow._frame_cond(m, state, control)
+        cond, ctrl = windows.frame_cond(history, control)
         top, (h, c) = recurrent.run_step("lstm", net, cond @ net[0]["w_ih"] + net[0]["b_ih"], (h, c))
         out = top @ params["out"]["w"] + params["out"]["b"]
         if cfg.output == "mse":
             pose = out
         else:
             pose = out[..., 0::2] + temperature * jnp.exp(out[..., 1::2]) * jax.random.normal(k, out[..., 0::2].shape)
-        state = moglow._advance(m, state, state.h, state.c, pose, ctrl)
-        return (state, h, c), pose
+        return (windows.advance(history, pose, ctrl), h, c), pose
 
-    h0, c0 = recurrent.zero_state("lstm", cfg.num_layers, initial_poses.shape[0], cfg.hidden)
-    _, poses = lax.scan(body, (state, h0, c0), (future, jax.random.split(key, num_frames)))
+    h0, c0 = recurrent.zero_state("lstm", cfg.num_layers, history.poses.shape[0], cfg.hidden, history.poses.dtype)
+    _, poses = lax.scan(body, (history, h0, c0), (future, jax.random.split(key, num_frames)))
     return jnp.swapaxes(poses, 0, 1)
 
+
+_NAME = "LSTM baseline"
 
 PRESETS = {
     "paper": BaselineConfig(),
@@ -105,31 +95,3 @@ PRESETS = {
     "demo": BaselineConfig(hidden=64),
     "tiny": BaselineConfig(hidden=32, dropout=0.5),
 }
-
-
-def _register():
-    from dataclasses import replace
-
-    from . import registry
-
-    for name, output in (("lstm_mse", "mse"), ("lstm_gauss", "gauss")):
-        presets = {k: replace(v, output=output) for k, v in PRESETS.items()}
-        registry.register(
-            name,
-            lambda presets=presets, output=output: registry.ModelSpec(
-                name=f"lstm_{output}",
-                config_class=BaselineConfig,
-                presets=presets,
-                context_frames=lambda cfg: cfg.tau + cfg.lookahead,
-                init=lambda cfg, key, b: init(cfg, key),
-                loss=lambda cfg, p, b, noise: loss(cfg, p, b["poses"], b["controls"], b.get("global_cond"), noise.get("keep")),
-                eval_nll=(None if output == "mse" else
-                          lambda cfg, p, b: loss(cfg, p, b["poses"], b["controls"], b.get("global_cond"))),
-                noise=lambda cfg, key, batch, frames: (
-                    {"keep": moglow.dropout_mask(_as_moglow(cfg), key, batch, frames)} if cfg.dropout > 0 and cfg.tau > 0 else {}
-                ),
-            ),
-        )
-
-
-_register()

@@ -30,8 +30,8 @@ import jax.numpy as jnp
 from jax import lax
 
 from ..flows.actnorm import ActNorm
+from ..flows.base import standard_normal_log_prob
 from ..flows.coupling import affine_generate, affine_normalise
-from ..flows.distrax_interop import standard_normal_log_prob
 from ..flows.linear import LULinear
 
 Array = jax.Array
@@ -42,13 +42,13 @@ class FixedGlowConfig:
     pose_dim: int = 63
     control_dim: int = 3
     num_levels: int = 4
-    num_steps: int = 32
+    flow_steps: int = 32
     hidden: int = 512
     window: int = 64  # frames per window (20 fps)
 
     def __post_init__(self):
-        if self.num_levels < 1 or self.num_steps < 1 or self.hidden < 1:
-            raise ValueError("FixedGlowConfig: num_levels, num_steps and hidden must be >= 1")
+        if self.num_levels < 1 or self.flow_steps < 1 or self.hidden < 1:
+            raise ValueError("FixedGlowConfig: num_levels, flow_steps and hidden must be >= 1")
         if self.pose_dim < 2:
             raise ValueError("FixedGlowConfig: pose_dim must be >= 2")
 
@@ -71,10 +71,10 @@ class FixedGlowConfig:
 
 PRESETS = {
     "paper": FixedGlowConfig(),
-    "small": FixedGlowConfig(num_levels=4, num_steps=4, hidden=128),
-    "cpu": FixedGlowConfig(num_levels=4, num_steps=4, hidden=128),
-    "demo": FixedGlowConfig(num_levels=4, num_steps=2, hidden=64),
-    "tiny": FixedGlowConfig(num_levels=2, num_steps=2, hidden=16, window=32),
+    "small": FixedGlowConfig(num_levels=4, flow_steps=4, hidden=128),
+    "cpu": FixedGlowConfig(num_levels=4, flow_steps=4, hidden=128),
+    "demo": FixedGlowConfig(num_levels=4, flow_steps=2, hidden=64),
+    "tiny": FixedGlowConfig(num_levels=2, flow_steps=2, hidden=16, window=32),
 }
 
 
@@ -166,7 +166,7 @@ def init(cfg: FixedGlowConfig, key: Array, poses, controls, dtype=jnp.float32):
             return jnp.concatenate([x[..., :half], x_b], axis=-1), {"actnorm": an, "linear": lu, "net": net}
 
         k_steps, k_prior = jax.random.split(keys[level])
-        x, steps = lax.scan(body, x, jax.random.split(k_steps, cfg.num_steps))
+        x, steps = lax.scan(body, x, jax.random.split(k_steps, cfg.flow_steps))
         level_params = {"steps": steps}
         if split:
             level_params["prior"] = _prior_init(k_prior, d - split + cd, split, dtype)
@@ -211,7 +211,7 @@ def encode(cfg: FixedGlowConfig, params, poses, controls) -> tuple[list[Array], 
     """Standardised latents (one array per factored-out part, then the top) and ``log_det`` ``(batch,)``."""
     x, c = check_window(cfg, poses, controls)
     eps, log_det = [], jnp.zeros(x.shape[0], x.dtype)
-    for level, (d, cd, split) in enumerate(cfg.level_dims()):
+    for level, (d, _, split) in enumerate(cfg.level_dims()):
         x, ld = _steps_normalise(d, params[level]["steps"], x, c)
         log_det = log_det + ld
         if split:
@@ -261,7 +261,7 @@ def nll(cfg: FixedGlowConfig, params, poses, controls) -> Array:
 
 def latent_shapes(cfg: FixedGlowConfig, batch: int, frames: int) -> list[tuple[int, ...]]:
     out, t = [], frames
-    for d, cd, split in cfg.level_dims():
+    for d, _, split in cfg.level_dims():
         out.append((batch, t, split if split else d))
         t //= 2
     return out
@@ -320,24 +320,3 @@ def sample_long(cfg: FixedGlowConfig, params, key, controls, temperature: float 
         out = out.at[:, s : s + w].add(poses[:, i] * r[None, :, None])
         weight = weight.at[s : s + w].add(r)
     return (out / weight[None, :, None])[:, :f]
-
-
-def _register():
-    from . import registry
-
-    registry.register(
-        "fixed",
-        lambda: registry.ModelSpec(
-            name="fixed",
-            config_class=FixedGlowConfig,
-            presets=PRESETS,
-            context_frames=lambda cfg: 0,
-            init=lambda cfg, key, b: init(cfg, key, b["poses"], b["controls"]),
-            loss=lambda cfg, p, b, noise: nll(cfg, p, b["poses"], b["controls"]),
-            eval_nll=lambda cfg, p, b: nll(cfg, p, b["poses"], b["controls"]),
-            frame_multiple=lambda cfg: cfg.frame_multiple,
-        ),
-    )
-
-
-_register()

@@ -82,7 +82,7 @@ def _lstm_cell(gates, c):
     return 0.5 * (1.0 + to) * jnp.tanh(c), c, a
 
 
-def _cell(kind: Kind, p, gx, h, c):
+def cell(kind: Kind, p, gx, h, c):
     """One time step given the precomputed input projection ``gx`` (bias ``b_ih`` included)."""
     if kind not in ("lstm", "gru"):
         raise ValueError(kind)
@@ -105,9 +105,8 @@ def cell_from_gates(kind: Kind, gx, gh, h, c):
 
 
 def _flat_weight_gradient(x, g):
-    """``sum_rows x^T g`` for ``x (..., in)`` and ``g (..., out)`` as one product on ``(rows, .)`` operands: measured
-    faster than XLA's transpose of the batched contraction, which first copies ``g`` transposed (layer-1 input
-    projection at `paper` shapes, forward and both gradients: 173 against 248 ms)."""
+    """``sum_rows x^T g`` for ``x (..., in)`` and ``g (..., out)`` as one product on ``(rows, .)`` operands, which avoids
+    XLA's transpose of the batched contraction (it first copies ``g`` transposed); timings in benchmarks/."""
     return x.reshape(-1, x.shape[-1]).T @ g.reshape(-1, g.shape[-1])
 
 
@@ -171,6 +170,7 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
     hidden = layers_params[0]["w_hh"].shape[0]
     batch = gx.shape[1]
     fused = kind == "lstm" and fused_backward
+    h_seq = None  # the layer below's outputs, from the second layer on
     for layer, p in enumerate(layers_params):
         if layer > 0:
             gx = (project(h_seq, p["w_ih"]) if fused else h_seq @ p["w_ih"]) + p["b_ih"]
@@ -180,7 +180,7 @@ def run_sequence(kind: Kind, layers_params, first_projection, fused_backward: bo
         h0 = jnp.zeros((batch, hidden), gx.dtype)
 
         def body(carry, g_t, p=p):
-            h, c = _cell(kind, p, g_t, *carry)
+            h, c = cell(kind, p, g_t, *carry)
             return (h, c), h
 
         _, h_seq = lax.scan(body, (h0, h0), gx)
@@ -243,7 +243,7 @@ def _lstm_layer_bwd(residuals, d_hs):
 
     init = (jnp.zeros_like(hs[0]), jnp.zeros_like(hs[0]))
     _, d_gates = lax.scan(body, init, (d_hs, gate_factor, dc_from_dh, forget), reverse=True)
-    # One product for all frames (76 against 109 ms for the einsum over (t, b) at (7000, 512) x (7000, 2048)).
+    # One product for all frames, rather than an einsum over (t, b).
     return _flat_weight_gradient(h_prev, d_gates), d_gates
 
 
@@ -259,11 +259,11 @@ def run_step(kind: Kind, layers_params, first_projection, state):
         return top, (buffer, state[1])
     hs, cs = state
     new_h, new_c = [], []
-    gx = first_projection
+    gx, x = first_projection, None
     for layer, p in enumerate(layers_params):
         if layer > 0:
             gx = x @ p["w_ih"] + p["b_ih"]
-        h, c = _cell(kind, p, gx, hs[layer], cs[layer])
+        h, c = cell(kind, p, gx, hs[layer], cs[layer])
         new_h.append(h)
         new_c.append(c)
         x = h

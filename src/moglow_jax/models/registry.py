@@ -1,22 +1,33 @@
-"""One interface over every trainable model, so the training loop, evaluation and CLI treat them alike.
+"""One interface over every trainable model, so the training loop, evaluation, sampling and the CLI treat them
+alike and never switch on a model's name.
 
-A :class:`ModelSpec` gives: the config class and presets; ``context_frames(cfg)``, the frames a window
-needs besides the predicted ones; ``init(cfg, key, batch)``; ``loss(cfg, params, batch, key)`` (training
-mode, mean nats per dimension, or the training objective of a non-probabilistic baseline) and
-``eval_nll(cfg, params, batch)`` (nats per dimension, dropout off; ``None`` where a model has no likelihood).
+A :class:`ModelSpec` gives:
+
+* ``config_class`` and ``presets`` (``demo``, ``cpu``, ``small``, ``paper``, ``tiny``);
+* ``context_frames(cfg)``: frames a window needs before the predicted ones (``tau + lambda`` for the
+  autoregressive models, 0 for the fixed-length one); ``frame_multiple(cfg)``: predicted frames per window must
+  be a multiple of it;
+* ``init(cfg, key, batch)``; ``loss(cfg, params, batch, noise)`` (training mode: mean nats per dimension, or the
+  training objective of a non-probabilistic baseline); ``eval_nll(cfg, params, batch)`` (nats per dimension,
+  dropout off; ``None`` where a model has no likelihood);
+* ``noise(cfg, key, batch_size, frames)``: the training randomness (data-dropout masks) for a whole batch up
+  front, a pytree with a leading batch axis that ``loss`` takes instead of a key, so a data-parallel step
+  (each device one slice of the batch) equals a single-device step;
+* ``rollout(cfg, params, key, controls, initial_poses, temperature, num_frames, global_cond)`` for the
+  autoregressive models (``(batch, num_frames, D)`` after ``tau`` given poses), or ``None``;
+  ``sample_long(cfg, params, key, controls, temperature)`` for the fixed-length model (``(batch, F, D)`` from
+  controls alone), or ``None``.
+
 ``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)``.
-
-``noise(cfg, key, batch_size, frames)`` draws the training randomness (data-dropout masks) for a whole
-batch up front, as a pytree with a leading batch axis; ``loss`` then takes it instead of a key. Drawing it
-globally makes a data-parallel step (each device one slice of the batch) equal to a single-device step.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
 
-from . import moglow
+from . import baselines, fixed_glow, moglow, windows
 
 
 @dataclass(frozen=True)
@@ -29,36 +40,82 @@ class ModelSpec:
     loss: Callable
     eval_nll: Callable | None
     noise: Callable = lambda cfg, key, batch, frames: {}
-    frame_multiple: Callable[[Any], int] = lambda cfg: 1  # predicted frames must be a multiple of this
+    frame_multiple: Callable[[Any], int] = lambda cfg: 1
+    rollout: Callable | None = None
+    sample_long: Callable | None = None
+
+    @property
+    def autoregressive(self) -> bool:
+        return self.rollout is not None
 
 
-def _moglow_spec() -> ModelSpec:
+def _dropout_noise(cfg, key, batch, frames):
+    return {"keep": windows.dropout_mask(cfg, key, batch, frames)} if cfg.dropout > 0 and cfg.tau > 0 else {}
+
+
+def _autoregressive_context(cfg) -> int:
+    return cfg.tau + cfg.lookahead
+
+
+_MOGLOW = ModelSpec(
+    name="moglow",
+    config_class=moglow.MoGlowConfig,
+    presets=moglow.PRESETS,
+    context_frames=_autoregressive_context,
+    init=lambda cfg, key, b: moglow.init(cfg, key, b["poses"], b["controls"], b.get("global_cond")),
+    loss=lambda cfg, p, b, noise: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond"),
+                                             pose_keep=noise.get("keep")),
+    eval_nll=lambda cfg, p, b: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond")),
+    noise=_dropout_noise,
+    rollout=moglow.sample,
+)
+
+_FIXED = ModelSpec(
+    name="fixed",
+    config_class=fixed_glow.FixedGlowConfig,
+    presets=fixed_glow.PRESETS,
+    context_frames=lambda cfg: 0,
+    init=lambda cfg, key, b: fixed_glow.init(cfg, key, b["poses"], b["controls"]),
+    loss=lambda cfg, p, b, noise: fixed_glow.nll(cfg, p, b["poses"], b["controls"]),
+    eval_nll=lambda cfg, p, b: fixed_glow.nll(cfg, p, b["poses"], b["controls"]),
+    frame_multiple=lambda cfg: cfg.frame_multiple,
+    sample_long=fixed_glow.sample_long,
+)
+
+
+def _baseline(output: str) -> ModelSpec:
+    def loss(cfg, p, b, noise):
+        return baselines.loss(cfg, p, b["poses"], b["controls"], b.get("global_cond"), noise.get("keep"))
+
+    def eval_nll(cfg, p, b):
+        return baselines.loss(cfg, p, b["poses"], b["controls"], b.get("global_cond"))
+
     return ModelSpec(
-        name="moglow",
-        config_class=moglow.MoGlowConfig,
-        presets=moglow.PRESETS,
-        context_frames=lambda cfg: cfg.tau + cfg.lookahead,
-        init=lambda cfg, key, b: moglow.init(cfg, key, b["poses"], b["controls"], b.get("global_cond")),
-        loss=lambda cfg, p, b, noise: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond"), pose_keep=noise.get("keep")),
-        eval_nll=lambda cfg, p, b: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond")),
-        noise=lambda cfg, key, batch, frames: (
-            {"keep": moglow.dropout_mask(cfg, key, batch, frames)} if cfg.dropout > 0 and cfg.tau > 0 else {}
-        ),
+        name=f"lstm_{output}",
+        config_class=baselines.BaselineConfig,
+        presets={k: replace(v, output=output) for k, v in baselines.PRESETS.items()},
+        context_frames=_autoregressive_context,
+        init=lambda cfg, key, b: baselines.init(cfg, key),
+        loss=loss,
+        eval_nll=None if output == "mse" else eval_nll,
+        noise=_dropout_noise,
+        rollout=baselines.sample,
     )
 
 
-_SPECS: dict[str, Callable[[], ModelSpec]] = {"moglow": _moglow_spec}
+SPECS: dict[str, ModelSpec] = {"moglow": _MOGLOW, "fixed": _FIXED, "lstm_mse": _baseline("mse"),
+                               "lstm_gauss": _baseline("gauss")}
 
 
-def register(name: str, factory: Callable[[], ModelSpec]) -> None:
-    _SPECS[name] = factory
+def register(spec_: ModelSpec) -> None:
+    """Add a model (your own) under ``spec_.name``; the trainer, evaluation and CLI then accept it."""
+    SPECS[spec_.name] = spec_
 
 
 def spec(model_type: str) -> ModelSpec:
-    _load_optional()
-    if model_type not in _SPECS:
-        raise ValueError(f"unknown model_type {model_type!r}; choose from {sorted(_SPECS)}")
-    return _SPECS[model_type]()
+    if model_type not in SPECS:
+        raise ValueError(f"unknown model_type {model_type!r}; choose from {sorted(SPECS)}")
+    return SPECS[model_type]
 
 
 def config_class(model_type: str) -> type:
@@ -70,15 +127,3 @@ def preset(model_type: str, name: str):
     if name not in s.presets:
         raise ValueError(f"model {model_type!r} has no preset {name!r}; choose from {sorted(s.presets)}")
     return s.presets[name]
-
-
-def _load_optional() -> None:
-    """Import the modules that register further models (kept lazy to avoid import cycles)."""
-    import importlib
-
-    for mod in ("moglow_jax.models.fixed_glow", "moglow_jax.models.baselines"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name != mod:
-                raise

@@ -19,7 +19,7 @@ from . import inverse_kinematics as ik
 
 
 def export_samples(world: np.ndarray, fps: float, rig: Rig, out_dir, out_fps: float | None = None,
-                   settings: ik.FitSettings = ik.FitSettings(), prefix: str = "sample") -> dict:
+                   settings: ik.FitSettings | None = None, prefix: str = "sample") -> dict:
     """Write ``<prefix>_<i>.bvh`` for each sample of ``world`` ``(samples, frames, joints, 3)`` (metres at
     ``fps``); returns the files, the output rate and, per sample, the fit's position error (metres, against
     the resampled positions) and the bone-length report."""
@@ -37,7 +37,7 @@ def export_samples(world: np.ndarray, fps: float, rig: Rig, out_dir, out_fps: fl
     for i, sample in enumerate(world):
         ik.check_positions(rig, sample)
         target = resample(sample, fps, out_fps) if out_fps != fps else sample
-        bvh = ik.fit(rig, target, settings, out_fps)
+        bvh = ik.fit(rig, target, settings or ik.FitSettings(), out_fps)
         path = out_dir / f"{prefix}_{i}.bvh"
         write_bvh(bvh, path, precision=9)
         err = np.linalg.norm(ik.pose_positions(rig, read_bvh(path)) - target, axis=-1)

@@ -1,7 +1,8 @@
-"""Generate motion from a trained run along a control path, and write it out (npz, GIF/MP4, PNG).
+"""Generate motion from a trained run along a control path, and write it out (npz, GIF/MP4, PNG, BVH).
 
-Initial state: the first ``tau`` frames are the mean pose (zeros in normalised units) standing at the
-path's start, with the path's first controls; the recurrent state starts at zero.
+Autoregressive models (MoGlow, the LSTM baselines): the first ``tau`` frames are the mean pose (zeros in
+normalised units) standing at the path's start, with the path's first controls; the recurrent state starts at
+zero. The fixed-length model samples consecutive windows from the controls alone (``sample_long``).
 """
 
 from __future__ import annotations
@@ -14,36 +15,37 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..data.dataset import STYLES
-from ..data.features import place_poses, parent_indices
-from ..models import moglow
+from ..data.features import place_poses
+from ..models import registry
+from ..runs.run_dir import Run
 from . import paths, render
-
-POSE_JOINTS = (
-    "Hips", "Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L",
-    "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L",
-    "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R",
-)
 
 
 def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int, style: str | None = None) -> np.ndarray:
     """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units).
 
-    Frames ``0 .. tau-1`` are the initial state; the model generates the rest.
+    Autoregressive models: frames ``0 .. tau-1`` are the initial state; the model generates the rest.
     """
-    m = cfg.model
+    m, spec = cfg.model, registry.spec(cfg.model_type)
     f = controls_world.shape[0]
-    n = f - m.tau - m.lookahead
-    if n < 1:
-        raise ValueError(f"need more than tau + lookahead = {m.tau + m.lookahead} frames of controls, got {f}")
-    c = np.broadcast_to(normaliser.controls(controls_world).astype(np.float32), (num_samples, f, 3))
-    x0 = jnp.zeros((num_samples, m.tau, m.pose_dim), jnp.float32)
-    g = None
-    if m.global_dim:
-        g = np.zeros((num_samples, m.global_dim), np.float32)
-        g[:, STYLES.index(style or "normal")] = 1.0
-    sampler = moglow.make_sampler(m, n)
-    z = np.asarray(sampler(params, jax.random.PRNGKey(seed), jnp.asarray(c), x0, temperature, g))
-    x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
+    c = np.broadcast_to(normaliser.controls(controls_world).astype(np.float32), (num_samples, f, m.control_dim))
+    key = jax.random.PRNGKey(seed)
+    if not spec.autoregressive:
+        x = np.asarray(spec.sample_long(m, params, key, jnp.asarray(c), temperature))
+    else:
+        n = f - m.tau - m.lookahead
+        if n < 1:
+            raise ValueError(f"need more than tau + lookahead = {m.tau + m.lookahead} frames of controls, got {f}")
+        x0 = jnp.zeros((num_samples, m.tau, m.pose_dim), jnp.float32)
+        g = None
+        if m.global_dim:
+            if (style or "normal") not in STYLES:
+                raise ValueError(f"unknown style {style!r}; choose from {list(STYLES)}")
+            g = np.zeros((num_samples, m.global_dim), np.float32)
+            g[:, STYLES.index(style or "normal")] = 1.0
+        rollout = jax.jit(lambda p, k, c, x0, g: spec.rollout(m, p, k, c, x0, temperature, n, g))
+        z = np.asarray(rollout(params, key, jnp.asarray(c), x0, g))
+        x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
     poses = normaliser.unposes(x.astype(np.float64))
     poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]  # known constants, not jitter
     return poses.reshape(num_samples, f, -1, 3)
@@ -54,23 +56,19 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
              render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None) -> dict:
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
     ``bvh_fps`` (default the capture's rate)."""
-    from ..data.rig import load_rig
-    from ..training.trainer import load_params
-
-    cfg, params, normaliser = load_params(run_dir)
-    rig = load_rig(run_dir) if bvh else None  # before sampling: a run without a rig fails at once
-    if cfg.model_type != "moglow":
-        raise ValueError(f"sampling along a path needs a moglow run; {run_dir} holds {cfg.model_type!r}")
+    run = Run(run_dir)
+    cfg, params, normaliser = run.load()
+    rig = run.rig() if bvh else None  # before sampling: a run without a rig fails at once
+    joints, parents = run.skeleton()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    total = num_frames + cfg.model.tau + cfg.model.lookahead
+    total = num_frames + registry.spec(cfg.model_type).context_frames(cfg.model)
     root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file)
     poses = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
     np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,
-             fps=cfg.fps, joints=np.array(POSE_JOINTS[: poses.shape[2]]), temperature=temperature, seed=seed, **extra)
-    parents = parent_indices(POSE_JOINTS[: poses.shape[2]])
+             fps=cfg.fps, joints=np.array(joints), temperature=temperature, seed=seed, **extra)
     files = render.render_animation(world[0], parents, root[:, :2], out_dir / "sample", cfg.fps, max_frames=render_frames)
     files.append(render.render_still(world[0], parents, root[:, :2], out_dir / "sample.png"))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),

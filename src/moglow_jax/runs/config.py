@@ -1,4 +1,9 @@
-"""Run configuration: a model preset plus training settings, overridable with ``key=value`` strings."""
+"""Run configuration: a model preset plus training settings, overridable with ``key=value`` strings.
+
+Two kinds of "steps" never share a name: ``steps`` is the number of **training** steps (optimiser updates);
+``flow_steps`` is the model's number of **flow** steps per level (``K``). ``--set num_steps=...`` is refused with
+a message naming both.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,10 @@ import json
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
-from ..models import moglow
+from ..models import moglow, registry
+
+#: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
+RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
 
 
 @dataclass(frozen=True)
@@ -16,7 +24,7 @@ class TrainConfig:
 
     model_type: str = "moglow"  # moglow, fixed (fixed-length Glow), lstm_mse, lstm_gauss (baselines)
     preset: str = "small"
-    steps: int = 4000
+    steps: int = 4000  # training steps (optimiser updates); the model's flow steps are model.flow_steps
     batch_size: int = 32
     window_frames: int = 70  # predicted frames per training window (tau more frames precede them)
     peak_lr: float = 1e-3
@@ -49,20 +57,26 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
-        model_cls = model_config_class(d.get("model_type", "moglow"))
-        d["model"] = model_cls(**d.get("model", {}))
+        model_cls = registry.config_class(d.get("model_type", "moglow"))
+        model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items()}
+        d["model"] = model_cls(**model)
         return cls(**d)
 
     def save(self, path) -> None:
-        with open(path, "w") as f:
-            json.dump(self.to_dict(), f, indent=2)
+        """Write ``config.json`` atomically (a temporary file, then a rename)."""
+        from pathlib import Path
+
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=2))
+        tmp.replace(path)
 
 
 TRAIN_PRESETS = {
     # The paper's recipe (for a GPU): batch 100, 80k steps, Noam peak 1e-3 after 1000 warm-up steps.
     "paper": dict(steps=80_000, batch_size=100, window_frames=70, peak_lr=1e-3, warmup=1000, floor_lr=1e-4,
                   checkpoint_every=2000, val_every=2000),
-    # About an hour for MoGlow on a 2-core CPU (~1.3 steps/s); the baselines are 3-4x faster.
+    # The LSTM recipe at CPU sizes (4,500 steps); wall times are in experiments/locomotion/README.md.
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
     # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
@@ -74,12 +88,6 @@ TRAIN_PRESETS = {
     "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
                  checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
 }
-
-
-def model_config_class(model_type: str):
-    from ..models import registry
-
-    return registry.config_class(model_type)
 
 
 def _coerce(value: str, current):
@@ -96,11 +104,17 @@ def _coerce(value: str, current):
     return value
 
 
+def _coerce_setting(name: str, value: str, current):
+    try:
+        return _coerce(value, current)
+    except ValueError as e:
+        kind = type(current).__name__
+        raise ValueError(f"--set {name}={value}: expected {kind} like the default {current!r} ({e})") from None
+
+
 def build_config(preset: str = "small", overrides: list[str] = (), model_type: str | None = None) -> TrainConfig:
     """``preset`` names both the model and training presets; ``overrides`` are ``key=value`` strings for
     a training field (``steps=100``) or a model field (``hidden=64`` or ``model.hidden=64``)."""
-    from ..models import registry
-
     if preset not in TRAIN_PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {sorted(TRAIN_PRESETS)}")
     pairs = []
@@ -117,10 +131,13 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         if k == "model_type":
             continue
         key = k[len("model."):] if k.startswith("model.") else k
+        if key in RENAMED_MODEL_KEYS:
+            raise ValueError(f"unknown setting {k!r}: use steps=N for training steps (optimiser updates) or "
+                             f"{RENAMED_MODEL_KEYS[key]}=K for the model's flow steps")
         if not k.startswith("model.") and key in train_keys:
-            cfg = replace(cfg, **{key: _coerce(v, getattr(cfg, key))})
+            cfg = replace(cfg, **{key: _coerce_setting(k, v, getattr(cfg, key))})
         elif key in model_keys:
-            cfg = replace(cfg, model=replace(cfg.model, **{key: _coerce(v, getattr(cfg.model, key))}))
+            cfg = replace(cfg, model=replace(cfg.model, **{key: _coerce_setting(k, v, getattr(cfg.model, key))}))
         else:
             raise ValueError(
                 f"unknown setting {k!r}. Training settings: {', '.join(sorted(train_keys))}. "

@@ -1,0 +1,108 @@
+"""MoGlow's static configuration (:class:`MoGlowConfig`), its presets and its rollout state (:class:`StreamState`)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Literal, NamedTuple
+
+import jax
+
+from . import recurrent, windows
+
+Array = jax.Array
+
+
+@dataclass(frozen=True)
+class MoGlowConfig:
+    """Static configuration of a MoGlow model (hashable; the parameters live in a pytree)."""
+
+    pose_dim: int = 63
+    control_dim: int = 3
+    tau: int = 10
+    lookahead: int = 0
+    flow_steps: int = 16
+    hidden: int = 512
+    num_layers: int = 2
+    dropout: float = 0.7
+    network: recurrent.Kind = "lstm"
+    two_biases: bool = True
+    scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
+    global_dim: int = 0
+    #: How training evaluates a window: ``sequential`` (default) scans the K steps and, inside each, the
+    #: time; ``wavefront`` (:mod:`.moglow_wavefront`) runs one loop of ``T + K - 1`` iterations in which every
+    #: flow step advances one frame at once. Both compute the same function (a test pins it).
+    schedule: Literal["wavefront", "sequential"] = "sequential"
+    #: Rematerialise the wavefront body in the backward pass, saving only matrix-product outputs
+    #: (``jax.checkpoint`` with ``dots_saveable``): less memory for a little recomputed elementwise work.
+    remat: bool = False
+    #: LSTM only: reverse-mode derivatives from the hand-written backward pass (:func:`recurrent.lstm_layer`,
+    #: :func:`recurrent.project`); the same derivatives as autodiff to float rounding. It has no forward-mode
+    #: rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
+    fused_backward: bool = True
+
+    def __post_init__(self):
+        for name in ("pose_dim", "control_dim", "flow_steps", "hidden", "num_layers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"MoGlowConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.tau < 0 or self.lookahead < 0 or self.global_dim < 0:
+            raise ValueError("MoGlowConfig: tau, lookahead and global_dim must be >= 0")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"MoGlowConfig.dropout must be in [0, 1), got {self.dropout}")
+        if self.network not in recurrent.GATES:
+            raise ValueError(f"MoGlowConfig.network must be one of {sorted(recurrent.GATES)}, got {self.network!r}")
+        if self.schedule not in ("wavefront", "sequential"):
+            raise ValueError(f"MoGlowConfig.schedule must be 'wavefront' or 'sequential', got {self.schedule!r}")
+
+    @property
+    def split(self) -> int:
+        return self.pose_dim // 2
+
+    @property
+    def cond_dim(self) -> int:
+        return windows.cond_dim(self)
+
+    @property
+    def out_dim(self) -> int:
+        d_b = self.pose_dim - self.split
+        return d_b if self.scale_kind == "additive" else 2 * d_b
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS: dict[str, MoGlowConfig] = {
+    "paper": MoGlowConfig(),
+    "small": MoGlowConfig(flow_steps=8, hidden=128, dropout=0.7),
+    # From the settings study on the validation split (experiments/locomotion/README.md): the gated temporal
+    # convolution (64-frame receptive field) without data dropout reached the best validation NLL and motion
+    # metrics per CPU-hour, and its bounded activations keep long rollouts finite.
+    "cpu": MoGlowConfig(flow_steps=8, hidden=128, num_layers=6, network="gtcn", dropout=0.0),
+    "demo": MoGlowConfig(flow_steps=4, hidden=64, num_layers=6, network="gtcn", dropout=0.0),
+    "tiny": MoGlowConfig(flow_steps=2, hidden=16, dropout=0.5),
+}
+
+
+def preset(name: str, **overrides) -> MoGlowConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown MoGlow preset {name!r}; choose from {sorted(PRESETS)}")
+    return replace(PRESETS[name], **overrides)
+
+
+class StreamState(NamedTuple):
+    """Carry of the autoregressive rollout (a pytree).
+
+    ``h``, ``c``: recurrent states, ``(K, layers, batch, hidden)`` (``tcn``: ``h`` holds each step's past
+    activations, ``(K, 2^layers - 1, batch, hidden)``, and ``c`` is empty); ``poses``: the last ``tau`` poses,
+    ``(batch, tau, D)``; ``controls``: the last ``tau + lambda`` controls, ``(batch, tau + lambda, C)``;
+    ``global_cond``: ``(batch, G)``.
+    """
+
+    h: Array
+    c: Array
+    poses: Array
+    controls: Array
+    global_cond: Array
+
+    @property
+    def history(self) -> windows.History:
+        return windows.History(self.poses, self.controls, self.global_cond)

@@ -1,0 +1,41 @@
+"""Training data: the clips of a split, augmented and normalised, as a window sampler and validation windows."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from ..data import dataset as D
+from ..models import registry
+from ..runs.config import TrainConfig
+
+
+def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | None = None):
+    """Training sampler (this process's shard), validation windows and the normaliser."""
+    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
+    train = D.load_split("train", data_dir, settings)
+    val = D.load_split("val", data_dir, settings)
+    if cfg.max_clips:
+        # Every (content, style) cell keeps clips: take a strided subset, not the first files.
+        train = train[:: max(1, len(train) // cfg.max_clips)][: cfg.max_clips]
+        val = val[:: max(1, len(val) // max(1, cfg.max_clips // 4))]
+    train = D.augment(train, cfg.mirror, cfg.reverse)
+    normaliser = normaliser or D.Normaliser.fit(train)
+    spec = registry.spec(cfg.model_type)
+    multiple = spec.frame_multiple(cfg.model)
+    if cfg.window_frames % multiple:
+        raise ValueError(f"window_frames={cfg.window_frames} must be a multiple of {multiple} for {cfg.model_type}")
+    window = cfg.window_frames + spec.context_frames(cfg.model)
+    shard = (jax.process_index(), jax.process_count())
+    sampler = D.WindowSampler.from_clips(train, normaliser, window, cfg.batch_size, cfg.seed, shard)
+    val_windows = D.all_windows(val, normaliser, window)
+    n = min(cfg.val_windows, len(val_windows["poses"]))
+    val_windows = {k: v[:n] for k, v in val_windows.items()}
+    return sampler, val_windows, normaliser
+
+
+def model_batch(cfg: TrainConfig, raw: dict) -> dict:
+    batch = {"poses": raw["poses"], "controls": raw["controls"]}
+    if cfg.condition_on_style:
+        batch["global_cond"] = np.eye(len(D.STYLES), dtype=np.float32)[raw["style"]]
+    return batch

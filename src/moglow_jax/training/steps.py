@@ -1,0 +1,60 @@
+"""The training step (data parallel over a device mesh) and validation scoring."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from ..models import registry
+from ..runs.config import TrainConfig
+
+
+def data_parallel_step(cfg: TrainConfig, optimizer, devices):
+    """The jitted :func:`make_train_step` over a one-axis mesh of ``devices``: state replicated, every batch
+    split along its first axis, the state argument donated. Returns ``(step, replicated, data_sharding)``."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("data",))
+    replicated, data_sharding = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    step = jax.jit(make_train_step(cfg, optimizer, mesh), donate_argnums=0, out_shardings=(replicated, replicated, replicated))
+    return step, replicated, data_sharding
+
+
+def make_train_step(cfg: TrainConfig, optimizer, mesh=None):
+    """``(state, batch) -> (state, loss, finite)``. With a mesh, each device computes the loss and gradient
+    of its slice of the batch (``shard_map``) and one ``pmean`` combines them: collectives stay outside the
+    time and flow-step loops. A step whose loss, gradient or new parameters are not finite is not applied."""
+    spec = registry.spec(cfg.model_type)
+
+    def local_loss_and_grad(params, batch, noise):
+        loss, grads = jax.value_and_grad(lambda p: spec.loss(cfg.model, p, batch, noise))(params)
+        if mesh is not None:
+            loss, grads = jax.lax.pmean((loss, grads), "data")
+        return loss, grads
+
+    if mesh is not None:
+        local_loss_and_grad = jax.shard_map(
+            local_loss_and_grad, mesh=mesh, in_specs=(P(), P("data"), P("data")), out_specs=(P(), P()), check_vma=False
+        )
+
+    def train_step(state, batch):
+        key = jax.random.fold_in(state["key"], state["step"])
+        b, n = batch["poses"].shape[:2]
+        noise = spec.noise(cfg.model, key, b, n)
+        loss, grads = local_loss_and_grad(state["params"], batch, noise)
+        updates, opt_state = optimizer.update(grads, state["opt_state"], state["params"])
+        params = optax.apply_updates(state["params"], updates)
+        all_finite = lambda tree: jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(tree)]))
+        finite = jnp.isfinite(loss) & all_finite(grads) & all_finite(params)
+        keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)
+        new_state = {
+            "params": keep(params, state["params"]),
+            "opt_state": keep(opt_state, state["opt_state"]),
+            "step": state["step"] + finite.astype(state["step"].dtype),
+            "key": state["key"],
+        }
+        return new_state, loss, finite
+
+    return train_step

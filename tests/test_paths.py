@@ -1,0 +1,70 @@
+"""Control paths: each built-in path and a CSV of waypoints give the root trajectory they promise."""
+
+import numpy as np
+import pytest
+
+from moglow_jax.data.features import integrate_controls
+from moglow_jax.synthesis import paths
+
+FPS = 20.0
+
+
+def _speeds(root):
+    return np.hypot(*np.diff(root[:, :2], axis=0).T) * FPS
+
+
+@pytest.mark.parametrize("name", sorted(paths.BUILT_IN))
+def test_every_path_starts_at_the_origin_and_its_controls_integrate_back(name):
+    root, controls = paths.make_path(name, 400, FPS, speed=1.3)
+    assert root.shape == (400, 3) and controls.shape == (400, 3)
+    np.testing.assert_allclose(root[0, :2], 0.0, atol=1e-9)
+    np.testing.assert_allclose(integrate_controls(controls, root[0]), root, atol=1e-6)
+    assert _speeds(root).max() <= 1.3 * 1.001  # never faster than asked
+
+
+def test_straight_walks_forward_at_the_speed():
+    root = paths.straight(200, FPS, speed=1.5)
+    np.testing.assert_allclose(root[:, 0], 0.0, atol=1e-9)  # no sideways drift
+    np.testing.assert_allclose(_speeds(root), 1.5, rtol=1e-6)
+    np.testing.assert_allclose(root[:, 2], 0.0, atol=1e-9)  # heading +Z throughout
+
+
+def test_figure_eight_crosses_itself_and_turns_both_ways():
+    root = paths.figure_eight(2000, FPS, speed=1.2)  # 100 s: more than one lap of the ~28 m loop
+    np.testing.assert_allclose(_speeds(root), 1.2, rtol=0.02)
+    turn = np.diff(root[:, 2])
+    assert (turn > 1e-3).sum() > 100 and (turn < -1e-3).sum() > 100  # left and right turns
+    # It comes back through its start (the crossing point of the eight) after a lap.
+    back = np.hypot(root[100:, 0], root[100:, 1]).min()
+    assert back < 0.1
+
+
+def test_stop_and_go_stands_still_then_walks_again():
+    root = paths.stop_and_go(480, FPS, speed=1.2, period_s=6.0)  # four periods
+    speed = _speeds(root)
+    standing = speed < 1e-6
+    walking = speed > 1.19
+    assert standing.sum() > 0.15 * len(speed) and walking.sum() > 0.2 * len(speed)
+    starts = np.flatnonzero(standing[:-1] & ~standing[1:])  # standing -> moving transitions
+    assert len(starts) >= 3
+    np.testing.assert_allclose(np.diff(root[:, 2]), 0.0, atol=1e-9)  # heading held while standing
+
+
+def test_csv_waypoints_are_followed_in_order(tmp_path):
+    f = tmp_path / "path.csv"
+    f.write_text("x,z\n0,0\n0,4\n4,4\n")
+    root, _ = paths.make_path("ignored", 200, FPS, speed=1.0, csv_file=str(f))
+    # 8 m of path at 1 m/s: the corner (0, 4) after 4 s, the end (4, 4) after 8 s, then it stops there.
+    np.testing.assert_allclose(root[80, :2], [0.0, 4.0], atol=1e-6)
+    np.testing.assert_allclose(root[160:, :2], np.broadcast_to([4.0, 4.0], (40, 2)), atol=1e-6)
+    np.testing.assert_allclose(root[40, 2], 0.0, atol=1e-6)  # heading +Z on the first leg
+    np.testing.assert_allclose(root[120, 2], np.pi / 2, atol=1e-6)  # +X on the second
+
+
+def test_csv_errors_name_the_line(tmp_path):
+    f = tmp_path / "bad.csv"
+    f.write_text("x,z\n0,0\n1,oops\n")
+    with pytest.raises(ValueError, match=r"bad.csv:3: expected two numbers"):
+        paths.make_path("ignored", 10, FPS, csv_file=str(f))
+    with pytest.raises(ValueError, match="unknown path 'spiral'"):
+        paths.make_path("spiral", 10, FPS)
