@@ -255,7 +255,8 @@ def child(args) -> dict:
 
     from moglow_jax.models import moglow
 
-    shapes = jax.eval_shape(lambda: moglow.init(cfg, jax.random.PRNGKey(0), jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.pose_dim)),
+    shapes = jax.eval_shape(lambda: moglow.init(cfg, jax.random.PRNGKey(0), jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1,
+                                                                                             cfg.pose_dim)),
                                                 jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.control_dim))))
     out = {"workload": args.what, "config": cfg.to_dict(), "parameters": moglow.count_parameters(shapes)}
     if args.what == "train":
@@ -355,14 +356,16 @@ def main():
     whats = ["train", "sample", "stream"] if args.what == "all" else [args.what]
     for what in whats:
         if what == "train":
-            result["train"] = run_child(args.preset, "train", args.set, pages_on, batch=args.batch, frames=args.frames, repeats=args.repeats,
+            result["train"] = run_child(args.preset, "train", args.set, pages_on, batch=args.batch, frames=args.frames,
+                                        repeats=args.repeats,
                                         devices=args.devices)
             r = result["train"]["result"]
             r["utilisation_of_matmul_peak"] = r["achieved_gflops"] / result["matmul_f32_gflops"]
         elif what == "sample":
             frames = max(args.frames, 200)
-            result["sample"] = [run_child(args.preset, "sample", args.set, pages_on, batch=int(b), frames=frames, repeats=max(2, args.repeats // 3))
-                                for b in args.sample_batches.split(",")]
+            repeats = max(2, args.repeats // 3)
+            result["sample"] = [run_child(args.preset, "sample", args.set, pages_on, batch=int(b), frames=frames,
+                                          repeats=repeats) for b in args.sample_batches.split(",")]
         elif what == "stream":
             result["stream"] = run_child(args.preset, "stream", args.set, pages_on, calls=args.calls)
         elif what == "scaling":

@@ -14,9 +14,9 @@ implementation, which we do not read): per flow step an actnorm, an LU-parametri
 coupling whose conditioner is ``torch.nn.LSTM`` over ``concat(z_a, cond_t)`` plus a linear output layer, the
 sigmoid scale, the data-dropout mask on every past-pose slot; the loss is the mean negative log-likelihood in
 nats per dimension, and the step is backward, clipping (each entry to 5, then the global norm to 100) and Adam,
-as `moglow_jax.training.optim.make_optimizer` (at a constant learning rate: the schedule costs nothing). As in any straightforward PyTorch version, autograd forms the
-gradient of the LSTM's whole input, conditioning included. It is a stand-in for the reference, not the
-reference: the README says so wherever its figures appear.
+as `moglow_jax.training.optim.make_optimizer` (at a constant learning rate: the schedule costs nothing). As in
+any straightforward PyTorch version, autograd forms the gradient of the LSTM's whole input, conditioning
+included. It is a stand-in for the reference, not the reference: the README says so wherever its figures appear.
 
 Before timing, the script loads the JAX model's parameters into the PyTorch model and checks that both give the
 same loss and the same gradients on one batch with one dropout mask (float32; it stops if they differ by more

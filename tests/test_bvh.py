@@ -50,7 +50,8 @@ def hierarchies(draw):
     visit(0, -1)
     frames = draw(st.integers(0, 5))
     width = sum(len(j.channels) for j in order)
-    motion = np.array(draw(st.lists(st.floats(-180, 180, allow_nan=False), min_size=frames * width, max_size=frames * width)), np.float64).reshape(frames, width)
+    motion = np.array(draw(st.lists(st.floats(-180, 180, allow_nan=False), min_size=frames * width, max_size=frames * width)),
+                      np.float64).reshape(frames, width)
     return BVH(order, draw(st.sampled_from([1 / 30, 1 / 120, 0.05])), motion)
 
 
@@ -82,7 +83,8 @@ def test_real_file_reads_with_trajectory_and_round_trips(data_dir, tmp_path):
 
 def test_fk_of_a_known_chain():
     """Root at (1, 0, 0) turned 90 degrees about Y; its child offset (0, 0, 2) lands at (3, 0, 0)."""
-    joints = [Joint("root", -1, (0, 0, 0), ("Xposition", "Yposition", "Zposition", "Yrotation")), Joint("child", 0, (0, 0, 2), ())]
+    joints = [Joint("root", -1, (0, 0, 0), ("Xposition", "Yposition", "Zposition", "Yrotation")), Joint("child", 0, (0, 0, 2),
+                                                                                                        ())]
     bvh = BVH(joints, 1 / 30, np.array([[1.0, 0.0, 0.0, 90.0]]))
     np.testing.assert_allclose(forward_kinematics(bvh)[0], [[1, 0, 0], [3, 0, 0]], atol=1e-12)
 

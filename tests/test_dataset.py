@@ -109,3 +109,30 @@ def test_missing_data_says_how_to_get_it(tmp_path, monkeypatch):
 def test_data_dir_from_environment(data_dir, monkeypatch):
     monkeypatch.setenv("MOGLOW_DATA", str(data_dir))
     assert D.resolve_data_dir() == data_dir
+
+
+def test_two_folders_with_the_same_names_and_stats_never_share_features(data_dir, tmp_path, monkeypatch):
+    """A second folder whose files have the same names, sizes and modification times but other content gets its
+    own features, not the first folder's from the cache."""
+    import gzip
+    import os
+    import re
+
+    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path / "cache"))
+    src = D.split_files(data_dir, "val")[0]
+    text = gzip.decompress(src.read_bytes()).decode() if src.suffix == ".gz" else src.read_text()
+    name = src.name.removesuffix(".gz")
+    header, motion = text.split("MOTION", 1)
+    # Same length: every digit 1 of the motion section becomes a 2 (positions and angles change).
+    other = header + "MOTION" + re.sub(r"(?<=\d)1", "2", motion)
+    assert len(other) == len(text) and other != text
+    folders = [tmp_path / "a", tmp_path / "b"]
+    for folder, content in zip(folders, (text, other)):
+        folder.mkdir()
+        (folder / name).write_text(content)
+        os.utime(folder / name, ns=(1_700_000_000_000_000_000, 1_700_000_000_000_000_000))
+    first = D.load_clips([folders[0] / name])
+    second = D.load_clips([folders[1] / name])
+    assert not np.allclose(first[0].features.poses, second[0].features.poses)
+    fresh = D.load_clips([folders[1] / name], cache=False)
+    np.testing.assert_array_equal(second[0].features.poses, fresh[0].features.poses)

@@ -40,7 +40,8 @@ def test_download_verifies_rejects_and_resumes(server, data_dir, tmp_path):
     assert got == sorted(f"{n}.gz" for n in NAMES[:2])  # the corrupted file was not saved
     # Same bytes as the shared copy's content, laid out the same way.
     for n in NAMES[:2]:
-        assert gzip.decompress((dest / "ds2" / f"{n}.gz").read_bytes()) == gzip.decompress((data_dir / "ds2" / f"{n}.gz").read_bytes())
+        got, want = (dest / "ds2" / f"{n}.gz").read_bytes(), (data_dir / "ds2" / f"{n}.gz").read_bytes()
+        assert gzip.decompress(got) == gzip.decompress(want)
     assert "ds2/dataset-2_run_active_001.bvh.gz" in (dest / "splits" / "train.txt").read_text()
     # Fix upstream; the rerun skips what it has and fetches the rest.
     (root / NAMES[2]).write_bytes(gzip.decompress((data_dir / "ds2" / f"{NAMES[2]}.gz").read_bytes()))

@@ -5,6 +5,8 @@ Tolerances: round trips 1e-10 relative, log-determinants 1e-8 (absolute, values 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -37,27 +39,36 @@ BIJECTORS = {
     "glow_stack": (lambda d, c: flows.glow(d, 3, c, hidden=(8,)), True),
 }
 
-shapes = st.fixed_dictionaries(
-    {
-        "dim": st.integers(1, 70),
-        "batch": st.lists(st.integers(1, 3), min_size=1, max_size=2).map(tuple),
-        "context_dim": st.integers(1, 5),
-        "seed": st.integers(0, 2**16),
-    }
-)
+#: (dim, batch shape, context dim): a small fixed set, so each check compiles once per shape (the values drawn
+#: per example are the seed: data, context and parameter perturbation). Odd and even dims, one and two batch
+#: axes, the pose size (a coupling needs dim >= 2).
+SHAPES = [(2, (3,), 1), (7, (2, 2), 3), (63, (4,), 5)]
+
+shapes = st.fixed_dictionaries({"shape": st.sampled_from(SHAPES), "seed": st.integers(0, 2**16)}).map(
+    lambda d: {"dim": d["shape"][0], "batch": d["shape"][1], "context_dim": d["shape"][2], "seed": d["seed"]})
+
+
+@functools.cache
+def compiled(name, dim, c):
+    """The bijector and its jitted init and checks, built once per (bijector, shape)."""
+    build, uses_context = BIJECTORS[name]
+    bij = build(dim, c if uses_context else 0)
+    init = jax.jit(lambda k, x, c, kp: perturb(bij.init(k, x, c), kp))
+    checks = jax.jit(lambda p, x, c, zl: all_checks(bij, p, x, c, zl))
+    return bij, init, checks
 
 
 def make_case(name, draw):
-    build, uses_context = BIJECTORS[name]
+    _, uses_context = BIJECTORS[name]
     dim, batch, c = draw["dim"], draw["batch"], draw["context_dim"]
-    bij = build(dim, c if uses_context else 0)
+    bij, init, _ = compiled(name, dim, c)
     k_x, k_c, k_init, k_p = jax.random.split(jax.random.PRNGKey(draw["seed"]), 4)
     x = 2.0 * jax.random.normal(k_x, batch + (dim,), jnp.float64) + 0.5
     ctx = jax.random.normal(k_c, batch + (c,), jnp.float64) if uses_context else None
     # Data-dependent init on a batch of 32 from the same distribution (a batch of one has no variance).
     x_init = 2.0 * jax.random.normal(k_init, (32, dim), jnp.float64) + 0.5
     c_init = jax.random.normal(k_init, (32, c), jnp.float64) if uses_context else None
-    params = jax.jit(lambda k, x, c: perturb(bij.init(k, x, c), k_p))(k_init, x_init, c_init)
+    params = init(k_init, x_init, c_init, k_p)
     return bij, params, x, ctx
 
 
@@ -112,7 +123,7 @@ def test_bijector_properties(name, draw):
         bij, params, x, ctx = make_case(name, draw)
         # A latent-scale point for the generative direction (data-scale inputs would be far out in the tails).
         z_latent = jax.random.normal(jax.random.PRNGKey(draw["seed"] + 1), x.shape, x.dtype)
-        r = jax.jit(lambda p, x, c, zl: all_checks(bij, p, x, c, zl))(params, x, ctx, z_latent)
+        r = compiled(name, draw["dim"], draw["context_dim"])[2](params, x, ctx, z_latent)
 
         # Contract shapes.
         assert r["z"].shape == x.shape and r["ld_inv"].shape == x.shape[:-1]
@@ -138,27 +149,33 @@ def test_bijector_properties(name, draw):
         assert_rel(ld_eager, r["ld_inv"], 1e-12)
 
 
+@functools.cache
+def stack_versions(dim, c):
+    """Scanned, unrolled and chained versions of one 4-step Glow, compared in one jitted call per shape."""
+    scanned = flows.glow(dim, 4, c, hidden=(8,))
+    unrolled = flows.glow(dim, 4, c, hidden=(8,), unroll=True)
+    chain = flows.Chain([scanned.step] * 4)
+
+    @jax.jit
+    def run(key, x, ctx):
+        params = perturb(scanned.init(key, x, ctx), key)
+        chain_params = tuple(jax.tree_util.tree_map(lambda a: a[k], params) for k in range(4))
+        return [
+            (scanned.inverse(params, x, ctx), unrolled.inverse(params, x, ctx), chain.inverse(chain_params, x, ctx)),
+            (scanned.forward(params, x, ctx), unrolled.forward(params, x, ctx), chain.forward(chain_params, x, ctx)),
+        ]
+
+    return run
+
+
 @given(draw=shapes)
 def test_scanned_stack_equals_unrolled(draw):
     with x64_context():
         dim, c = draw["dim"], draw["context_dim"]
-        scanned = flows.glow(dim, 4, c, hidden=(8,))
-        unrolled = flows.glow(dim, 4, c, hidden=(8,), unroll=True)
-        chain = flows.Chain([scanned.step] * 4)
         key = jax.random.PRNGKey(draw["seed"])
         x = jax.random.normal(key, draw["batch"] + (dim,), jnp.float64)
         ctx = jax.random.normal(key, draw["batch"] + (c,), jnp.float64)
-
-        @jax.jit
-        def run(x, ctx):
-            params = perturb(scanned.init(key, x, ctx), key)
-            chain_params = tuple(jax.tree_util.tree_map(lambda a: a[k], params) for k in range(4))
-            return [
-                (scanned.inverse(params, x, ctx), unrolled.inverse(params, x, ctx), chain.inverse(chain_params, x, ctx)),
-                (scanned.forward(params, x, ctx), unrolled.forward(params, x, ctx), chain.forward(chain_params, x, ctx)),
-            ]
-
-        for scan_out, unrolled_out, chain_out in run(x, ctx):
+        for scan_out, unrolled_out, chain_out in stack_versions(dim, c)(key, x, ctx):
             for other in (unrolled_out, chain_out):
                 np.testing.assert_allclose(scan_out[0], other[0], rtol=1e-12, atol=1e-12)
                 np.testing.assert_allclose(scan_out[1], other[1], rtol=1e-12, atol=1e-12)
@@ -187,17 +204,22 @@ def test_glow_init_normalises_data_through_the_steps():
         np.testing.assert_allclose(jnp.mean(z**2), 1.0, rtol=1e-5)
 
 
+@functools.cache
+def fresh_coupling(dim, c, kind):
+    layer = flows.AffineCoupling.with_mlp(dim, c, (16,), scale_kind=kind)
+    return jax.jit(lambda key, x, c: layer.inverse(layer.init(key, x, c), x, c))
+
+
 @pytest.mark.parametrize("kind", ["sigmoid", "exp", "additive"])
 @given(draw=shapes)
 def test_fresh_coupling_is_identity_up_to_constant_scale(kind, draw):
     """Zero-initialised last layer: shift 0 and a constant scale (sigmoid(2) for the default)."""
     with x64_context():
         dim, c = draw["dim"], draw["context_dim"]
-        layer = flows.AffineCoupling.with_mlp(dim, c, (16,), scale_kind=kind)
         key = jax.random.PRNGKey(draw["seed"])
         x = jax.random.normal(key, draw["batch"] + (dim,), jnp.float64)
         ctx = jax.random.normal(key, draw["batch"] + (c,), jnp.float64)
-        z, ld = jax.jit(lambda x, c: layer.inverse(layer.init(key, x, c), x, c))(x, ctx)
+        z, ld = fresh_coupling(dim, c, kind)(key, x, ctx)
         s = {"sigmoid": jax.nn.sigmoid(2.0) + 1e-6, "exp": 1.0, "additive": 1.0}[kind]
         half = dim // 2
         np.testing.assert_array_equal(z[..., :half], x[..., :half])

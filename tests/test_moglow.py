@@ -229,4 +229,73 @@ def test_wavefront_schedule_equals_sequential(network):
     np.testing.assert_allclose(a, b, rtol=1e-6)
     for x, y in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-6)
-    np.testing.assert_allclose(mg.encode(cfg, params, poses, controls), mg.encode(seq, params, poses, controls), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(mg.encode(cfg, params, poses, controls), mg.encode(seq, params, poses, controls), rtol=1e-5,
+                               atol=1e-5)
+
+
+def _f64(tree):
+    return jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
+@pytest.mark.parametrize("name, batch", [("lstm_one_bias", 2), ("lstm", 11), ("gru", 2), ("gtcn", 2),
+                                         ("lookahead_global", 11)])
+def test_generation_plan_equals_the_plain_flow(name, batch, x64):
+    """The generation plan (a speed layout) and the plain path through each flow step's layers decode the same
+    latent to the same pose and state (float64, 1e-10), for small (hoisted products) and large batches."""
+    cfg = VARIANTS[name]
+    if True:
+        params, poses, controls, g = make(cfg, batch=batch)
+        params, poses, controls = _f64(params), poses.astype(jnp.float64), controls.astype(jnp.float64)
+        state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead], g)
+        z = jax.random.normal(jax.random.PRNGKey(3), (batch, cfg.pose_dim), jnp.float64)
+        c = controls[:, cfg.tau + cfg.lookahead]
+        fast, s_fast = mg.generate_from_latent(cfg, params, state, c, z)
+        plain, s_plain = mg.generate_from_latent(cfg, params, state, c, z, plan=False)
+        np.testing.assert_allclose(fast, plain, rtol=1e-10, atol=1e-10)
+        for a, b in zip(jax.tree_util.tree_leaves(s_fast), jax.tree_util.tree_leaves(s_plain)):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+
+
+def test_fused_backward_off_gives_forward_mode_and_the_same_gradient(x64):
+    cfg = replace(TINY, dropout=0.0)
+    params, poses, controls, _ = make(cfg)
+    params, poses, controls = _f64(params), poses.astype(jnp.float64), controls.astype(jnp.float64)
+    plain = replace(cfg, fused_backward=False)
+    loss = lambda c: (lambda p: mg.nll(c, p, poses, controls))
+    g_fused = jax.grad(loss(cfg))(params)
+    g_plain = jax.grad(loss(plain))(params)
+    for a, b in zip(jax.tree_util.tree_leaves(g_fused), jax.tree_util.tree_leaves(g_plain)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    # Forward mode through the plain path: d NLL / d (output bias of step 0) by jacfwd equals reverse mode.
+    def by_bias(b):
+        p = jax.tree_util.tree_map(lambda a: a, params)
+        p["out"]["b"] = p["out"]["b"].at[0].set(b)
+        return mg.nll(plain, p, poses, controls)
+
+    b0 = params["out"]["b"][0]
+    np.testing.assert_allclose(jax.jacfwd(by_bias)(b0), g_plain["out"]["b"][0], rtol=1e-9, atol=1e-12)
+    with pytest.raises(TypeError):  # the hand-written backward pass has no forward-mode rule
+        jax.jacfwd(lambda b: mg.nll(cfg, {**params, "out": {**params["out"], "b": params["out"]["b"].at[0].set(b)}},
+                                    poses, controls))(b0)
+
+
+def test_compiled_sampler_equals_sample_in_float64(x64):
+    cfg = TINY
+    params, poses, controls, _ = make(cfg)
+    params, poses, controls = _f64(params), poses.astype(jnp.float64), controls.astype(jnp.float64)
+    key = jax.random.PRNGKey(5)
+    want = mg.sample(cfg, params, key, controls, poses[:, : cfg.tau], 0.7, 6)
+    got = mg.make_sampler(cfg, 6)(params, key, controls, poses[:, : cfg.tau], 0.7)
+    assert got.dtype == jnp.float64
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_latents_of_the_wrong_shape_are_named():
+    params, poses, controls, _ = make(TINY)
+    with pytest.raises(ValueError, match=r"latents must have shape \(batch, frames, 7\)"):
+        mg.sample_from_latents(TINY, params, jnp.zeros((2, 5, 6)), controls, poses[:, :3])
+    with pytest.raises(ValueError, match=r"latents batch 3 != initial_poses batch 2"):
+        mg.sample_from_latents(TINY, params, jnp.zeros((3, 5, 7)), controls, poses[:, :3])
+    state = mg.initial_state(TINY, poses[:, :3], controls[:, :3])
+    with pytest.raises(ValueError, match=r"z must have shape \(2, 7\)"):
+        mg.generate_from_latent(TINY, params, state, controls[:, 3], jnp.zeros((2, 6)))

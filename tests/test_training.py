@@ -161,18 +161,24 @@ def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):
 
 def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     run = tmp_path / "run"
-    rc = cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sum((["--set", o] for o in QUICK), [])])
+    sets = [arg for o in QUICK for arg in ("--set", o)]
+    rc = cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sets])
     assert rc == 0
     saved = json.loads((run / "config.json").read_text())
     assert saved["model"]["hidden"] == 8 and saved["steps"] == 6
     out = tmp_path / "sample"
-    rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "40", "--render-frames", "10", "--samples", "2"])
+    rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "40", "--render-frames",
+                   "10", "--samples", "2"])
     assert rc == 0
     z = np.load(out / "samples.npz")
     assert z["world_positions"].shape == (2, 40 + 10, 21, 3)
     # The root follows the requested path: the hips' ground track matches the path's root.
     np.testing.assert_allclose(z["world_positions"][0, :, 0, [0, 2]].T, z["root"][:, :2], atol=1e-9)
-    assert (out / "sample.gif").stat().st_size > 1000 and (out / "sample.png").stat().st_size > 1000
+    from PIL import Image
+
+    with Image.open(out / "sample.gif") as gif:
+        assert gif.n_frames == 10  # --render-frames
+    assert list(z["joints"][:2]) == ["Hips", "Spine"]  # joint names from the run's skeleton, not a copy
     assert cli.main(["sample", "--run", str(run), "--out", str(out), "--temperature", "-1"]) == 2
     # BVH out: one file per sample on the capture's rig at its 30 fps; `export` turns the npz into the same files.
     bvh_out = tmp_path / "bvh"
@@ -226,8 +232,10 @@ def test_sigint_checkpoints_and_stops_cleanly(data_dir, cache, tmp_path):
     import time
 
     run = tmp_path / "sig"
-    overrides = [o for o in QUICK if not o.startswith(("steps=", "checkpoint_every="))] + ["steps=100000", "checkpoint_every=100000"]
-    cmd = [sys.executable, "-m", "moglow_jax.cli", "train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet"]
+    overrides = [o for o in QUICK if not o.startswith(("steps=", "checkpoint_every="))] + ["steps=100000",
+                                                                                           "checkpoint_every=100000"]
+    cmd = [sys.executable, "-m", "moglow_jax.cli", "train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run),
+           "--quiet"]
     cmd += sum((["--set", o] for o in overrides), [])
     env = dict(os.environ, PYTHONPATH=str(HERE.parent / "src"))
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -34,6 +34,7 @@ def run_facts(run: Path) -> dict:
     cfg = json.loads((run / "config.json").read_text())
     m = cfg["model"]
     settings = {k: m.get(k) for k in ("network", "flow_steps", "hidden", "num_layers", "dropout", "tau")}
+    settings["flow_steps"] = m.get("flow_steps", m.get("num_steps"))  # older runs saved it as num_steps
     settings.update({k: cfg.get(k) for k in ("batch_size", "window_frames", "peak_lr", "warmup")})
     return {"steps": steps, "train_wall_s": round(wall, 1), "last_val_nll": val, "settings": settings}
 

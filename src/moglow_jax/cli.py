@@ -10,10 +10,14 @@ from pathlib import Path
 
 
 def _add_config_args(p):
-    p.add_argument("--preset", default="small", help="model and training preset: demo (minutes), cpu (the best 2-core recipe), small, paper (for an accelerator) or tiny (tests); default small")
-    p.add_argument("--model-type", default="moglow", help="moglow (default), fixed (fixed-length Glow), lstm_mse or lstm_gauss (baselines)")
+    p.add_argument("--preset", default="small",
+                   help="model and training preset: demo (minutes), cpu (the best 2-core recipe), small, "
+                        "paper (for an accelerator) or tiny (tests); default small")
+    p.add_argument("--model-type", default="moglow",
+                   help="moglow (default), fixed (fixed-length Glow), lstm_mse or lstm_gauss (baselines)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a training setting (steps=1000) or a model setting (hidden=64, flow_steps=4: the model's flow steps, not training steps); repeatable")
+                   help="override a training setting (steps=1000) or a model setting (hidden=64, flow_steps=4: "
+                        "the model's flow steps, not training steps); repeatable")
     p.add_argument("--data", default=None, help="dataset folder (default $MOGLOW_DATA, else ../shared/data/bandai-locomotion)")
 
 

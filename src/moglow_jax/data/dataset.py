@@ -83,12 +83,14 @@ def _cache_dir() -> Path:
 
 
 def _cache_key(files: list[Path], settings: FeatureSettings) -> str:
+    """Featuriser version and settings, then each file's absolute path, size, nanosecond mtime and inode: two
+    folders never share an entry, and an edited file misses the cache."""
     h = hashlib.sha256()
     h.update(json.dumps({"v": FEATURE_VERSION, "settings": asdict(settings)}, sort_keys=True).encode())
     for f in files:
         st = f.stat()
-        h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()[:20]
+        h.update(f"{Path(f).resolve()}:{st.st_size}:{st.st_mtime_ns}:{st.st_ino}\n".encode())
+    return h.hexdigest()[:24]
 
 
 def load_clips(files: list[Path], settings: FeatureSettings = FeatureSettings(), cache: bool = True) -> list[Clip]:

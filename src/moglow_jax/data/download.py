@@ -40,7 +40,8 @@ def _verified(path: Path, digest: str) -> bool:
         return False
 
 
-def download(dest, base_url: str = BASE_URL, names: list[str] | None = None, retries: int = 3, timeout: float = 60.0, log=print) -> dict:
+def download(dest, base_url: str = BASE_URL, names: list[str] | None = None, retries: int = 3, timeout: float = 60.0,
+             log=print) -> dict:
     """Download (or resume) into ``dest``; returns counts ``{"fetched", "skipped", "rejected"}``.
 
     Raises :class:`DownloadError` listing the files that failed verification or could not be fetched

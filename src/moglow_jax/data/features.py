@@ -42,7 +42,8 @@ class Skeleton:
         """All joints that are not End Sites, minus a static top root (as ``joint_Root`` of the shared data)."""
         names = [j.name for j in bvh.joints if not j.end_site]
         top = bvh.joints[0]
-        if top.name != kwargs.get("hips", "Hips") and np.allclose(bvh.motion[:, : len(top.channels)], bvh.motion[0, : len(top.channels)]):
+        top_channels = bvh.motion[:, : len(top.channels)]
+        if top.name != kwargs.get("hips", "Hips") and np.allclose(top_channels, top_channels[0]):
             names = names[1:]
         return cls(tuple(names), **kwargs)
 

@@ -77,7 +77,8 @@ def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
     pairs = sum(s["contact_pairs"] for s in sk)
     return {
         "skate_fraction": float(sum(s["skate_fraction"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / max(pairs, 1)),
-        "contact_speed_ms": float(sum(s["contact_speed_ms"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / pairs) if pairs else float("nan"),
+        "contact_speed_ms": (float(sum(s["contact_speed_ms"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / pairs)
+                             if pairs else float("nan")),
         "jerk_ms3": float(np.mean([M.jerk(w, fps) for w in worlds])),
     }
 
@@ -166,10 +167,12 @@ def _report(out_dir: Path, summary: dict) -> None:
              "| model | " + " | ".join(c[1] for c in cols) + " | non-finite samples |", "|---" * (len(cols) + 2) + "|"]
     for name, row in summary["table"].items():
         bad = f"{row['nonfinite_samples']} / {row['samples_total']}" if "samples_total" in row else "–"
-        lines.append(f"| {name} | " + " | ".join(_fmt(row.get(k), 1 if k == "bits_per_frame" else 3) for k, _ in cols) + f" | {bad} |")
+        lines.append(f"| {name} | " + " | ".join(_fmt(row.get(k), 1 if k == "bits_per_frame" else 3) for k,
+                                                 _ in cols) + f" | {bad} |")
     t = summary["thresholds"]
     lines += ["", f"Foot contact: toe height < {t['contact_height_m']} m in consecutive frames; skating: horizontal toe speed > "
-              f"{t['skate_speed_ms']} m/s. See `moglow_jax/evaluation/metrics.py` for every definition.", "", "![metrics](metrics.png)"]
+              f"{t['skate_speed_ms']} m/s. See `moglow_jax/evaluation/metrics.py` for every definition.", "",
+              "![metrics](metrics.png)"]
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.2))
     names = list(summary["table"])

@@ -74,6 +74,17 @@ class AffineCoupling:
     scale_kind: ScaleKind = "sigmoid"
     clamp: float = 2.0
 
+    def __post_init__(self):
+        if not isinstance(self.dim, int) or self.dim < 2:
+            raise ValueError(f"AffineCoupling: dim must be an integer >= 2 (it passes dim // 2 channels through and "
+                             f"transforms the rest), got {self.dim!r}")
+        if self.context_dim < 0:
+            raise ValueError(f"AffineCoupling: context_dim must be >= 0, got {self.context_dim}")
+        if self.scale_kind not in ("sigmoid", "exp", "additive"):
+            raise ValueError(f"AffineCoupling: scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
+        if not self.clamp > 0:
+            raise ValueError(f"AffineCoupling: clamp must be > 0, got {self.clamp}")
+
     @classmethod
     def with_mlp(cls, dim: int, context_dim: int = 0, hidden: Sequence[int] = (64, 64), **kwargs) -> AffineCoupling:
         """A coupling with an :class:`MLP` conditioner of the right output size."""

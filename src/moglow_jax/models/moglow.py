@@ -301,7 +301,8 @@ def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_po
     return jnp.swapaxes(poses, 0, 1)
 
 
-def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=1.0, num_frames: int | None = None, global_cond=None) -> Array:
+def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=1.0, num_frames: int | None = None,
+           global_cond=None) -> Array:
     """Autoregressive rollout of ``num_frames`` frames for a batch of independent characters.
 
     ``controls``: ``(batch, tau + num_frames + lambda, C)``, the first ``tau`` belonging to the

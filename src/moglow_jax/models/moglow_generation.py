@@ -42,9 +42,9 @@ class GenerationPlan(NamedTuple):
     by side, so one product per frame projects ``cond_t`` for all K steps. ``steps``: a tuple of K pytrees, step
     k's own weights as separate arrays (``actnorm``; ``inverse``, :func:`inverse_linear_weights`; ``pass``, the
     pass-through rows of the first layer and its bias; ``cond``, its conditioning rows; ``recurrent``, each
-    layer's ``w_hh`` and ``b_hh``; ``upper``, the input weights of layers above the first; ``out``). The flow-step loop picks step k's arrays
-    with ``lax.switch``: slicing step k out of a stacked weight inside the loop copies it, which at batch 1
-    costs more than the product itself.
+    layer's ``w_hh`` and ``b_hh``; ``upper``, the input weights of layers above the first; ``out``). The flow-step
+    loop picks step k's arrays with ``lax.switch``: slicing step k out of a stacked weight inside the loop copies
+    it, which at batch 1 costs more than the product itself.
     """
 
     cond_weights: Array
@@ -57,8 +57,8 @@ def recurrent_bias(layer) -> Array:
 
 
 def generation_plan(cfg, params) -> GenerationPlan:
-    """Per-parameter constants for :func:`generate` (``moglow.step`` and ``moglow.generate_from_latent``); a rollout or a streaming
-    loop computes it once (copies of the weights the flow-step loop reads, laid out per step) and reuses it."""
+    """Per-parameter constants for :func:`generate` (``moglow.step`` and ``moglow.generate_from_latent``); a rollout
+    or a streaming loop computes it once (copies of the weights the flow-step loop reads, laid out per step) and reuses it."""
     net = params["net"]
     w = net[0]["w_ih"]  # (K, split + cond_dim, G*H)
     k_steps, _, gh = w.shape

@@ -21,7 +21,8 @@ from ..runs.run_dir import Run
 from . import paths, render
 
 
-def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int, style: str | None = None) -> np.ndarray:
+def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int,
+                   style: str | None = None) -> np.ndarray:
     """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units).
 
     Autoregressive models: frames ``0 .. tau-1`` are the initial state; the model generates the rest.

@@ -99,7 +99,8 @@ def from_csv(path, num_frames: int, fps: float, speed: float = 1.2) -> np.ndarra
 BUILT_IN = {"straight": straight, "circle": circle, "figure-eight": figure_eight, "stop-and-go": stop_and_go}
 
 
-def make_path(name: str, num_frames: int, fps: float, speed: float = 1.2, csv_file: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def make_path(name: str, num_frames: int, fps: float, speed: float = 1.2, csv_file: str | None = None) -> tuple[np.ndarray,
+                                                                                                                np.ndarray]:
     """``(root (F, 3), controls (F, 3))`` for a built-in path or a CSV of waypoints."""
     if csv_file:
         root = from_csv(csv_file, num_frames, fps, speed)

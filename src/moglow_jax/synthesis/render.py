@@ -43,7 +43,8 @@ def _ground(ax, centre, half, path):
     ax.set_zlabel("y (m)")
 
 
-def render_animation(world: np.ndarray, parents, path_xz: np.ndarray, out_stem, fps: float, max_frames: int = 300, stride: int = 1) -> list[Path]:
+def render_animation(world: np.ndarray, parents, path_xz: np.ndarray, out_stem, fps: float, max_frames: int = 300,
+                     stride: int = 1) -> list[Path]:
     """Writes ``<out_stem>.gif`` (and ``.mp4`` with ffmpeg); returns the written paths."""
     plt = _setup()
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter

@@ -30,7 +30,8 @@ def backends_initialized() -> bool | None:
     return bool(backends_are_initialized())
 
 
-def initialize_distributed(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None) -> None:
+def initialize_distributed(coordinator: str | None = None, num_processes: int | None = None,
+                           process_id: int | None = None) -> None:
     """Start JAX's multi-process runtime when a coordinator is configured (arguments, or the
     ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID`` environment variables)."""
     coordinator = coordinator or os.environ.get("JAX_COORDINATOR_ADDRESS")
