@@ -164,3 +164,126 @@ def test_mutated_real_file_raises_bvh_error_or_parses(data_dir, data):
         return
     assert bvh.motion.shape[1] == sum(len(j.channels) for j in bvh.joints)
     assert np.all(np.isfinite(bvh.motion))
+
+
+def _small_real_file(lines_of_motion: int = 12) -> str:
+    """A real capture's hierarchy and its first motion lines, with the frame count to match."""
+    text = gzip.decompress(SAMPLE.read_bytes()).decode()
+    head, motion = text.split("MOTION", 1)
+    rows = [r for r in motion.split("\n")[3:] if r.strip()][:lines_of_motion]
+    time_line = [r for r in motion.split("\n") if r.startswith("Frame Time")][0]
+    return head + f"MOTION\nFrames: {len(rows)}\n{time_line}\n" + "\n".join(rows) + "\n"
+
+
+def _mutants(text: str, n: int, seed: int = 0):
+    """``n`` derandomised mutants of ``text``, as bytes: edits of characters, tokens and lines, truncation, absurd
+    headers, deep hierarchies, control characters and broken gzip streams."""
+    rng = np.random.default_rng(seed)
+    lines = text.split("\n")
+    tokens = ["0", "-1", "1e308", "1e999", "nan", "{", "}", "JOINT", "End", "Site", "ROOT", "OFFSET", "CHANNELS", "3",
+              "Xrotation", "Frames:", "\f", "\t", "\x00", "\ufeff", "é", "-", "."]
+    for i in range(n):
+        kind = i % 10
+        if kind == 0:  # one character deleted, inserted or replaced
+            pos = int(rng.integers(len(text)))
+            ch = str(rng.choice(list("0123456789.-e {}\nXJ\f\r")))
+            out = (text[:pos] + ch + text[pos + 1 :]) if rng.random() < 0.5 else (text[:pos] + ch + text[pos:])
+        elif kind == 1:  # a token replaced
+            toks = text.split(" ")
+            toks[int(rng.integers(len(toks)))] = str(rng.choice(tokens))
+            out = " ".join(toks)
+        elif kind == 2:  # a line deleted or duplicated
+            k = int(rng.integers(len(lines)))
+            out = "\n".join(lines[:k] + lines[k + 1 :] if rng.random() < 0.5 else lines[: k + 1] + lines[k:])
+        elif kind == 3:  # truncated anywhere
+            out = text[: int(rng.integers(len(text)))]
+        elif kind == 4:  # an absurd frame count
+            out = text.replace(lines[[j for j, line in enumerate(lines) if line.startswith("Frames:")][0]],
+                               f"Frames: {int(rng.choice([10**9, 10**18, -5, 2**63]))}")
+        elif kind == 5:  # a valid hierarchy hundreds to thousands of levels deep
+            depth = int(rng.integers(200, 3000))
+            body = "".join(f"JOINT j{d}\n{{\nOFFSET 0 1 0\nCHANNELS 1 Xrotation\n" for d in range(depth))
+            out = (f"HIERARCHY\nROOT r\n{{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n{body}" + "}\n" * (depth + 1)
+                   + "MOTION\nFrames: 1\nFrame Time: 0.05\n" + " ".join(["0"] * (depth + 1)) + "\n")
+        elif kind == 6:  # a gzip stream, then damaged in one byte or cut short
+            raw = bytearray(gzip.compress(text.encode(), mtime=0))
+            if rng.random() < 0.5:
+                raw[int(rng.integers(10, len(raw)))] ^= 0xFF
+            else:
+                raw = raw[: int(rng.integers(2, len(raw)))]
+            yield bytes(raw)
+            continue
+        elif kind == 7:  # random bytes spliced in (invalid UTF-8 included)
+            pos = int(rng.integers(len(text)))
+            out = text.encode()[:pos] + bytes(rng.integers(0, 256, int(rng.integers(1, 6))).tolist()) + text.encode()[pos:]
+            yield out
+            continue
+        elif kind == 8:  # a second OFFSET or CHANNELS line, the same or different
+            k = [j for j, line in enumerate(lines) if line.strip().startswith(("OFFSET", "CHANNELS"))]
+            k = k[int(rng.integers(len(k)))]
+            extra = lines[k] if rng.random() < 0.5 else lines[k].replace("0", "7", 1) + " "
+            out = "\n".join(lines[: k + 1] + [extra] + lines[k + 1 :])
+        else:  # several edits at once
+            out = text
+            for _ in range(int(rng.integers(2, 6))):
+                pos = int(rng.integers(len(out)))
+                out = out[:pos] + str(rng.choice(tokens)) + out[pos + 1 :]
+        yield out.encode()
+
+
+def test_a_thousand_mutants_of_a_real_file_give_bvh_error_or_a_whole_motion(data_dir, tmp_path):
+    """The reader raises BVHError (naming the file) for every malformed input and nothing else; what it accepts
+    is a complete, finite motion."""
+    base = _small_real_file()
+    read_bvh_text = parse_bvh(base, "base.bvh")
+    assert read_bvh_text.num_frames == 12
+    outcomes = {"parsed": 0, "error": 0}
+    path = tmp_path / "mutant.bvh.gz"
+    for i, raw in enumerate(_mutants(base, 1000)):
+        path.write_bytes(raw)
+        try:
+            bvh = read_bvh(path)
+        except BVHError as e:
+            assert str(e).startswith(f"{path}:"), (i, str(e)[:200])
+            outcomes["error"] += 1
+            continue
+        except Exception as e:  # anything else is a bug
+            raise AssertionError(f"mutant {i}: {type(e).__name__}: {str(e)[:200]}") from e
+        assert bvh.motion.shape == (bvh.num_frames, sum(len(j.channels) for j in bvh.joints))
+        assert np.all(np.isfinite(bvh.motion))
+        outcomes["parsed"] += 1
+    assert outcomes["error"] > 300 and outcomes["parsed"] > 100, outcomes  # both kinds of outcome were exercised
+
+
+def test_deep_hierarchies_write_and_read_back():
+    depth = 5000
+    joints = [Joint("r", -1, (0.0, 0.0, 0.0), ("Xrotation",))]
+    joints += [Joint(f"j{d}", d, (0.0, 1.0, 0.0), ("Xrotation",)) for d in range(depth)]
+    bvh = BVH(joints, 0.05, np.zeros((2, depth + 1)))
+    back = parse_bvh(format_bvh(bvh), "deep.bvh")
+    assert [j.parent for j in back.joints] == [j.parent for j in joints]
+
+
+def test_lenient_where_files_are_legitimate():
+    # A byte-order mark, a joint named like an End Site, and a form feed inside a motion row are all fine.
+    text = GOOD.replace("JOINT b", "JOINT a_End").replace("5 6 7 8", "5 6\f7 8")
+    bvh = parse_bvh(text, "ok.bvh")
+    assert "a_End" in bvh.names and bvh.motion[1].tolist() == [5, 6, 7, 8]
+    names = bvh.names
+    assert len(set(names)) == len(names)  # the End Site got a name of its own
+    raw = b"\xef\xbb\xbf" + GOOD.encode()
+    assert parse_bvh(raw.decode("utf-8-sig"), "bom.bvh").num_frames == 2
+
+
+def test_bom_file_and_contradictory_duplicates(tmp_path):
+    path = tmp_path / "bom.bvh"
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    assert read_bvh(path).num_frames == 2
+    same = GOOD.replace("OFFSET 0 1 0\nCHANNELS 1", "OFFSET 0 1 0\nOFFSET 0 1 0\nCHANNELS 1", 1)
+    assert parse_bvh(same, "same.bvh").num_frames == 2  # a repeated identical line says nothing new
+    with pytest.raises(BVHError, match="second, different OFFSET"):
+        parse_bvh(GOOD.replace("OFFSET 0 1 0\nCHANNELS 1", "OFFSET 0 1 0\nOFFSET 0 2 0\nCHANNELS 1", 1), "d.bvh")
+    with pytest.raises(BVHError, match="second, different CHANNELS"):
+        parse_bvh(GOOD.replace("CHANNELS 1 Xrotation", "CHANNELS 1 Xrotation\nCHANNELS 1 Yrotation"), "d.bvh")
+    with pytest.raises(BVHError, match=r"declares 1000000000000 frames but only 2 motion lines follow"):
+        parse_bvh(GOOD.replace("Frames: 2", "Frames: 1000000000000"), "huge.bvh")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -70,14 +71,17 @@ class BVH:
 
 
 def _open_text(path: Path) -> str:
-    raw = path.read_bytes()
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise BVHError(f"{path}:1: cannot read the file ({e.strerror or e})") from None
     if raw[:2] == b"\x1f\x8b":
         try:
             raw = gzip.decompress(raw)
-        except (OSError, EOFError) as e:
+        except (OSError, EOFError, zlib.error) as e:
             raise BVHError(f"{path}:1: corrupt gzip data ({e})") from None
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8-sig")  # a UTF-8 byte-order mark is dropped
     except UnicodeDecodeError:
         return raw.decode("latin-1")
 
@@ -88,8 +92,86 @@ def read_bvh(path) -> BVH:
     return parse_bvh(_open_text(path), str(path))
 
 
+def _parse_hierarchy(root_name: str, root_line: int, next_tokens, number, fail, joints: list) -> None:
+    """ROOT's block and every block inside it, into ``joints`` in file order, with an explicit stack (any depth)."""
+    # One stack entry per open block: [kind, name, index, first line, offset, channels].
+    stack = []
+
+    def open_block(kind, name, parent, line):
+        toks, ln = next_tokens()
+        if toks != ["{"]:
+            fail(ln, f"expected '{{' after {kind} {name}, got {' '.join(toks)!r}")
+        joints.append(None)  # placeholder, filled when the block closes
+        stack.append([kind, name, len(joints) - 1, line, None, None, parent])
+
+    open_block("ROOT", root_name, -1, root_line)
+    while stack:
+        top = stack[-1]
+        kind, name = top[0], top[1]
+        toks, ln = next_tokens()
+        head = toks[0]
+        if head == "OFFSET":
+            if len(toks) != 4:
+                fail(ln, f"OFFSET needs 3 numbers, got {len(toks) - 1}")
+            offset = tuple(number(t, ln, "OFFSET") for t in toks[1:])
+            if top[4] is not None and top[4] != offset:
+                fail(ln, f"{kind} {name} has a second, different OFFSET")
+            top[4] = offset
+        elif head == "CHANNELS":
+            if kind == "End":
+                fail(ln, "an End Site has no CHANNELS")
+            if len(toks) < 2:
+                fail(ln, "CHANNELS needs a count")
+            try:
+                n = int(toks[1])
+            except ValueError:
+                fail(ln, f"CHANNELS count {toks[1]!r} is not an integer")
+            names = tuple(toks[2:])
+            if len(names) != n:
+                fail(ln, f"CHANNELS says {n} but lists {len(names)}")
+            for c in names:
+                if c not in CHANNEL_NAMES:
+                    fail(ln, f"unknown channel {c!r} (expected one of {', '.join(CHANNEL_NAMES)})")
+            if len(set(names)) != len(names):
+                fail(ln, "repeated channel name")
+            if top[5] is not None and top[5] != names:
+                fail(ln, f"{kind} {name} has a second, different CHANNELS line")
+            top[5] = names
+        elif head == "JOINT":
+            if kind == "End":
+                fail(ln, "an End Site cannot have children")
+            if len(toks) < 2:
+                fail(ln, "JOINT needs a name")
+            open_block("JOINT", " ".join(toks[1:]), top[2], ln)
+        elif head == "End":
+            if kind == "End":
+                fail(ln, "nested End Site")
+            open_block("End", f"{name}_End", top[2], ln)
+        elif head == "}":
+            kind, name, index, line, offset, channels, parent = stack.pop()
+            if offset is None:
+                fail(line, f"{kind} {name} has no OFFSET")
+            joints[index] = Joint(name, parent, offset, channels or (), end_site=(kind == "End"))
+        else:
+            fail(ln, f"unexpected {head!r} in {kind} {name}")
+
+
+def _name_end_sites(joints: list) -> None:
+    """End Sites are called ``<parent>_End``; where a real joint already has that name, a suffix keeps it unique."""
+    taken = {j.name for j in joints if not j.end_site}
+    for i, j in enumerate(joints):
+        if j.end_site:
+            name, k = j.name, 2
+            while name in taken:
+                name, k = f"{j.name}{k}", k + 1
+            taken.add(name)
+            joints[i] = Joint(name, j.parent, j.offset, j.channels, True)
+
+
 def parse_bvh(text: str, source: str = "<string>") -> BVH:
-    lines = text.splitlines()
+    # Only newlines end a line: str.splitlines() would also split at a form feed or other control characters
+    # that may sit inside a row (they are whitespace to str.split()).
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     pos = 0  # index of the next line
 
     def fail(line_no: int, msg: str):
@@ -117,66 +199,15 @@ def parse_bvh(text: str, source: str = "<string>") -> BVH:
     if toks[0] != "HIERARCHY":
         fail(ln, f"expected HIERARCHY, got {toks[0]!r}")
     joints: list[Joint] = []
-
-    def parse_joint(kind: str, name: str, parent: int, ln0: int):
-        toks, ln = next_tokens()
-        if toks != ["{"]:
-            fail(ln, f"expected '{{' after {kind} {name}, got {' '.join(toks)!r}")
-        offset, channels = None, ()
-        index = len(joints)
-        joints.append(None)  # placeholder, filled once OFFSET and CHANNELS are known
-        children = []
-        while True:
-            toks, ln = next_tokens()
-            head = toks[0]
-            if head == "OFFSET":
-                if len(toks) != 4:
-                    fail(ln, f"OFFSET needs 3 numbers, got {len(toks) - 1}")
-                offset = tuple(number(t, ln, "OFFSET") for t in toks[1:])
-            elif head == "CHANNELS":
-                if kind == "End":
-                    fail(ln, "an End Site has no CHANNELS")
-                if len(toks) < 2:
-                    fail(ln, "CHANNELS needs a count")
-                try:
-                    n = int(toks[1])
-                except ValueError:
-                    fail(ln, f"CHANNELS count {toks[1]!r} is not an integer")
-                names = tuple(toks[2:])
-                if len(names) != n:
-                    fail(ln, f"CHANNELS says {n} but lists {len(names)}")
-                for c in names:
-                    if c not in CHANNEL_NAMES:
-                        fail(ln, f"unknown channel {c!r} (expected one of {', '.join(CHANNEL_NAMES)})")
-                if len(set(names)) != len(names):
-                    fail(ln, "repeated channel name")
-                channels = names
-            elif head == "JOINT":
-                if kind == "End":
-                    fail(ln, "an End Site cannot have children")
-                if len(toks) < 2:
-                    fail(ln, "JOINT needs a name")
-                children.append((" ".join(toks[1:]), ln))
-                parse_joint("JOINT", " ".join(toks[1:]), index, ln)
-            elif head == "End":
-                if kind == "End":
-                    fail(ln, "nested End Site")
-                parse_joint("End", f"{name}_End", index, ln)
-            elif head == "}":
-                break
-            else:
-                fail(ln, f"unexpected {head!r} in {kind} {name}")
-        if offset is None:
-            fail(ln0, f"{kind} {name} has no OFFSET")
-        joints[index] = Joint(name, parent, offset, channels, end_site=(kind == "End"))
-
     toks, ln = next_tokens()
     if toks[0] != "ROOT" or len(toks) < 2:
         fail(ln, f"expected 'ROOT name', got {' '.join(toks)!r}")
-    parse_joint("ROOT", " ".join(toks[1:]), -1, ln)
-    names = [j.name for j in joints]
-    if len(set(names)) != len(names):
-        fail(ln, "joint names are not unique")
+    _parse_hierarchy(" ".join(toks[1:]), ln, next_tokens, number, fail, joints)
+    real = [j.name for j in joints if not j.end_site]
+    if len(set(real)) != len(real):
+        dup = sorted({n for n in real if real.count(n) > 1})
+        fail(ln, f"joint names are not unique: {', '.join(dup)}")
+    _name_end_sites(joints)
 
     toks, ln = next_tokens()
     if toks[0] != "MOTION":
@@ -198,7 +229,10 @@ def parse_bvh(text: str, source: str = "<string>") -> BVH:
         fail(ln, "Frame Time must be positive")
 
     width = sum(len(j.channels) for j in joints)
-    motion = np.empty((num_frames, width), np.float64)
+    left = sum(1 for line in lines[pos:] if line.strip())
+    if num_frames > left:
+        fail(ln - 1, f"declares {num_frames} frames but only {left} motion lines follow (truncated?)")
+    rows = []  # filled row by row: memory follows the file, not the header's claim
     row = 0
     while pos < len(lines):
         line = lines[pos]
@@ -217,10 +251,11 @@ def parse_bvh(text: str, source: str = "<string>") -> BVH:
             fail(pos, f"motion value {bad!r} is not a number")
         if not np.all(np.isfinite(values)):
             fail(pos, "non-finite motion value")
-        motion[row] = values
+        rows.append(values)
         row += 1
     if row != num_frames:
         fail(len(lines), f"file has {row} motion lines but declares {num_frames} frames (truncated?)")
+    motion = np.stack(rows) if rows else np.empty((0, width), np.float64)
     return BVH(joints, frame_time, motion, source)
 
 
@@ -243,20 +278,23 @@ def format_bvh(bvh: BVH, precision: int = 17) -> str:
     out = ["HIERARCHY"]
     fmt = lambda v: format(float(v), f".{precision}g")
 
-    def emit(i: int, depth: int):
-        j = bvh.joints[i]
+    # Depth-first with an explicit stack (any depth): ("open", joint, depth) then ("close", depth).
+    todo = [("open", 0, 0)]
+    while todo:
+        action, i, depth = todo.pop()
         ind = "\t" * depth
+        if action == "close":
+            out.append(ind + "}")
+            continue
+        j = bvh.joints[i]
         head = "End Site" if j.end_site else ("ROOT " if j.parent < 0 else "JOINT ") + j.name
         out.append(ind + head)
         out.append(ind + "{")
         out.append(ind + "\tOFFSET " + " ".join(fmt(v) for v in j.offset))
         if not j.end_site:
             out.append(ind + f"\tCHANNELS {len(j.channels)} " + " ".join(j.channels))
-        for c in children.get(i, []):
-            emit(c, depth + 1)
-        out.append(ind + "}")
-
-    emit(0, 0)
+        todo.append(("close", i, depth))
+        todo.extend(("open", c, depth + 1) for c in reversed(children.get(i, [])))
     # The frame time at full precision whatever ``precision`` is: 1/30 s to 9 digits reads back as 30.00000003 fps.
     out += ["MOTION", f"Frames: {bvh.num_frames}", f"Frame Time: {float(bvh.frame_time):.17g}"]
     out += [" ".join(fmt(v) for v in row) for row in bvh.motion]
