@@ -57,7 +57,7 @@ QUICK = ["steps=3", "batch_size=4", "window_frames=16", "max_clips=4", "hidden=8
          "val_windows=4", "checkpoint_every=100", "log_every=1"]
 
 
-def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch):
+def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path / "cache"))
     runs = []
     for model in ("moglow", "lstm_mse"):
@@ -77,3 +77,23 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch):
     assert table["moglow (moglow)"]["diversity_m"] > 0.0
     assert 0.0 <= table["real data"]["skate_fraction"] < 0.2
     assert "| real data |" in (out / "report.md").read_text()
+    # A folder of the user's own files: a renamed joint stops the command with the file named, or is skipped.
+    from dataclasses import replace
+
+    from moglow_jax.data import dataset as D
+    from moglow_jax.data.bvh import BVH, read_bvh, write_bvh
+
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    src = next(b for b in map(read_bvh, D.split_files(data_dir, "val")) if b.num_frames >= 150)
+    write_bvh(BVH(src.joints, src.frame_time, src.motion[:150]), folder / "a_walk.bvh")
+    renamed = [replace(j, name="Toe_L") if j.name == "Toes_L" else j for j in src.joints]
+    write_bvh(BVH(renamed, src.frame_time, src.motion[:150]), folder / "b_other_rig.bvh")
+    (folder / "a_walk.bvh.tmp").write_text("a temporary")
+    base = ["evaluate", "--runs", runs[0], "--bvh-dir", str(folder), "--samples", "2", "--out", str(tmp_path / "e2")]
+    capsys.readouterr()
+    assert cli.main(base) == 2
+    err = capsys.readouterr().err
+    assert "b_other_rig.bvh: does not fit the model's skeleton: missing joints ['Toes_L']" in err
+    assert cli.main(base + ["--on-mismatch", "skip"]) == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "e2" / "metrics.json").read_text())["clips"] == 1

@@ -86,7 +86,7 @@ def cmd_evaluate(args) -> int:
     from .evaluation.evaluate import evaluate_runs
 
     out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed,
-                        args.temperature)
+                        args.temperature, args.on_mismatch)
     print(json.dumps(out["summary"], indent=2))
     return 0
 
@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="output folder (metrics.json, report.md, plots)")
     e.add_argument("--split", default="test", help="train, val or test (default test)")
     e.add_argument("--bvh-dir", default=None, help="evaluate on a folder of BVH files instead of a split")
+    e.add_argument("--on-mismatch", choices=("stop", "skip"), default="stop",
+                   help="with --bvh-dir: stop at a file whose skeleton, units or axes do not fit the model (default), "
+                        "or skip it with a warning")
     e.add_argument("--data", default=None, help="dataset folder")
     e.add_argument("--samples", type=int, default=3, help="samples per real clip's controls (for diversity)")
     e.add_argument("--temperature", type=float, default=1.0,

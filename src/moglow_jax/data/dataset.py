@@ -93,6 +93,19 @@ def _cache_key(files: list[Path], settings: FeatureSettings) -> str:
     return h.hexdigest()[:24]
 
 
+def clips_from_bvhs(items, settings: FeatureSettings, skeleton: Skeleton) -> list[Clip]:
+    """Featurise already-read files ``[(path, BVH), ...]`` on a given skeleton (no cache)."""
+    clips = []
+    for path, bvh in items:
+        try:
+            lab = labels(path)
+        except ValueError:
+            lab = {"content": "unknown", "style": "unknown"}
+        feats = bvh_features(bvh, settings.fps, settings.smoothing_s, skeleton, settings.root_smoothing_s)
+        clips.append(Clip(Path(path).name, lab["content"], lab["style"], feats))
+    return clips
+
+
 def load_clips(files: list[Path], settings: FeatureSettings = FeatureSettings(), cache: bool = True) -> list[Clip]:
     """Featurise BVH files (any folder), through the cache."""
     files = [Path(f) for f in files]

@@ -39,11 +39,11 @@ class Skeleton:
 
     @classmethod
     def from_bvh(cls, bvh: BVH, **kwargs) -> Skeleton:
-        """All joints that are not End Sites, minus a static top root (as ``joint_Root`` of the shared data)."""
+        """All joints that are not End Sites, minus a top root that is not the hips (``joint_Root`` of the shared
+        data), chosen by name whether it moves or not."""
         names = [j.name for j in bvh.joints if not j.end_site]
-        top = bvh.joints[0]
-        top_channels = bvh.motion[:, : len(top.channels)]
-        if top.name != kwargs.get("hips", "Hips") and np.allclose(top_channels, top_channels[0]):
+        hips = kwargs.get("hips", "Hips")
+        if names and names[0] != hips and hips in names:
             names = names[1:]
         return cls(tuple(names), **kwargs)
 

@@ -19,21 +19,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..data import dataset as D
-from ..data.features import place_poses
+from ..data import folders
+from ..data.features import Skeleton, place_poses
 from ..models import registry
-from ..runs.run_dir import load_params
+from ..runs.run_dir import Run, load_params
 from . import metrics as M
 from .likelihood import evaluate_windows
 
 NLL_FRAMES = 64
 
 
-def _clips(split, data_dir, bvh_dir, settings, max_clips):
+def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mismatch="stop"):
     if bvh_dir:
-        files = sorted(Path(bvh_dir).glob("*.bvh*"))
-        if not files:
-            raise FileNotFoundError(f"no .bvh or .bvh.gz files in {bvh_dir}")
-        clips = D.load_clips(files, settings)
+        joints, parents = skeleton
+        expected = folders.ExpectedSkeleton(tuple(joints), tuple(parents))
+        items = folders.read_folder(bvh_dir, expected, on_mismatch)
+        clips = D.clips_from_bvhs(items, settings, Skeleton(tuple(joints)))
     else:
         clips = D.load_split(split, data_dir, settings)
     if max_clips:
@@ -84,9 +85,11 @@ def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
 
 
 def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samples=3, max_clips=0, seed=0,
-                  temperature: float = 1.0) -> dict:
+                  temperature: float = 1.0, on_mismatch: str = "stop") -> dict:
     """``temperature`` scales every sampled latent (MoGlow, the fixed-length model and the Gaussian LSTM);
-    the deterministic LSTM ignores it."""
+    the deterministic LSTM ignores it. ``bvh_dir``: a folder of the user's BVH files instead of a split, each
+    checked against the runs' skeleton (:mod:`moglow_jax.data.folders`); ``on_mismatch``: ``stop`` at a file that
+    does not fit, or ``skip`` it with a warning."""
     if not (math.isfinite(temperature) and temperature >= 0):
         raise ValueError(f"evaluate: temperature must be a finite number >= 0, got {temperature}")
     out_dir = Path(out_dir)
@@ -100,7 +103,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
                              f"({ {k: getattr(cfg, k) for k in feature_keys} } against "
                              f"{ {k: getattr(cfg0, k) for k in feature_keys} }); evaluate them separately")
     settings = D.FeatureSettings(cfg0.fps, cfg0.heading_smoothing_s, cfg0.root_smoothing_s)
-    clips = _clips(split, data_dir, bvh_dir, settings, max_clips)
+    skeleton = Run(loaded[0][0]).skeleton() if bvh_dir else None
+    clips = _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton, on_mismatch)
     tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10
     toes = [clips[0].features.skeleton.pose_joints.index(n) for n in ("Toes_L", "Toes_R")]
     long_clips = [c for c in clips if c.features.num_frames >= tau + 16]
