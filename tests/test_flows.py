@@ -41,8 +41,8 @@ BIJECTORS = {
 
 #: (dim, batch shape, context dim): a small fixed set, so each check compiles once per shape (the values drawn
 #: per example are the seed: data, context and parameter perturbation). Odd and even dims, one and two batch
-#: axes, the pose size (a coupling needs dim >= 2).
-SHAPES = [(2, (3,), 1), (7, (2, 2), 3), (63, (4,), 5)]
+#: axes (a coupling needs dim >= 2; the pose size is checked by test_paper_size_float32_round_trip).
+SHAPES = [(2, (3,), 1), (7, (2, 2), 3)]
 
 shapes = st.fixed_dictionaries({"shape": st.sampled_from(SHAPES), "seed": st.integers(0, 2**16)}).map(
     lambda d: {"dim": d["shape"][0], "batch": d["shape"][1], "context_dim": d["shape"][2], "seed": d["seed"]})
@@ -276,3 +276,53 @@ def test_bad_input_raises_named_value_error(name):
     # Under jit the error is raised at trace time, not by XLA.
     with pytest.raises(ValueError, match=r"\(6,\)"):
         jax.jit(bij.inverse)(params, jnp.ones((3, 7)), ctx)
+
+
+def test_construction_and_parameter_errors_are_named(x64):
+    with pytest.raises(ValueError, match="dim must be an integer >= 2"):
+        flows.AffineCoupling.with_mlp(1)
+    with pytest.raises(ValueError, match="dim must be an integer >= 2"):
+        flows.glow(1, 2)
+    with pytest.raises(ValueError, match="scale_kind must be 'sigmoid', 'exp' or 'additive'"):
+        flows.AffineCoupling.with_mlp(4, scale_kind="softplus")
+    x = jax.random.normal(jax.random.PRNGKey(0), (8, 4), jnp.float64)
+    three = flows.glow(4, 3, hidden=(8,))
+    params = three.init(jax.random.PRNGKey(1), x)
+    # The Flax conditioner's parameters follow the data's dtype (float64 here), like every other layer's.
+    assert {a.dtype for a in jax.tree_util.tree_leaves(params)} == {jnp.dtype("float64")}
+    with pytest.raises(ValueError, match=r"stacked for \[3\] steps, the stack has num_steps=2"):
+        flows.glow(4, 2, hidden=(8,)).inverse(params, x)
+    with pytest.raises(ValueError, match="parameters are float64 but the input is float32"):
+        three.inverse(params, x.astype(jnp.float32))
+    with pytest.raises(ValueError, match="expected a tuple of 2 parameter entries"):
+        flows.Chain([flows.ActNorm(4), flows.Permute.reverse(4)]).inverse((params,), x)
+    with pytest.raises(ValueError, match="at least two examples"):
+        flows.ActNorm(4).init(None, x[:1])
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        flows.ActNorm(4).init(None, x.at[3, 1].set(jnp.nan))
+    coupling = flows.AffineCoupling.with_mlp(4, context_dim=2, hidden=(8,))
+    p = coupling.init(jax.random.PRNGKey(2), x, jnp.zeros((8, 2)))
+    with pytest.raises(ValueError, match=r"context batch shape \(3,\) does not broadcast to the input's batch shape \(1,\)"):
+        coupling.inverse(p, x[:1], jnp.zeros((3, 2)))
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_as_distribution_is_a_complete_distrax_distribution(dtype):
+    with x64_context():
+        dim, c = 5, 3
+        flow = flows.glow(dim, 2, c, hidden=(8,))
+        x = jax.random.normal(jax.random.PRNGKey(0), (4, dim), dtype)
+        ctx = jax.random.normal(jax.random.PRNGKey(1), (4, c), dtype)
+        params = flow.init(jax.random.PRNGKey(2), x, ctx)
+        dist = flows.as_distribution(flow, params, ctx)
+        assert dist.event_shape == (dim,) and dist.batch_shape == (4,) and dist.dtype == jnp.dtype(dtype)
+        samples, log_p = dist.sample_and_log_prob(seed=jax.random.PRNGKey(3), sample_shape=(6,))
+        assert samples.shape == (6, 4, dim) and log_p.shape == (6, 4) and samples.dtype == jnp.dtype(dtype)
+        # Each sample's density is the flow's own, with the context of its batch entry.
+        ours = flows.log_prob(flow, params, samples, jnp.broadcast_to(ctx, (6, 4, c)))
+        np.testing.assert_allclose(log_p, ours, rtol=1e-5 if dtype == "float32" else 1e-12)
+        np.testing.assert_allclose(dist.log_prob(samples), ours, rtol=1e-5 if dtype == "float32" else 1e-12)
+        # A sample is the flow's forward map of a standard normal draw.
+        unconditioned = flows.as_distribution(flows.glow(dim, 2, hidden=(8,)),
+                                              flows.glow(dim, 2, hidden=(8,)).init(jax.random.PRNGKey(4), x))
+        assert unconditioned.batch_shape == () and unconditioned.sample(seed=jax.random.PRNGKey(5)).shape == (dim,)

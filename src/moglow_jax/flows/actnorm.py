@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 
 from .base import Array, Params, check_input, sum_last
@@ -27,6 +28,11 @@ class ActNorm:
         del key, context
         x = check_input("ActNorm.init", x, self.dim)
         flat = x.reshape(-1, self.dim)
+        if flat.shape[0] < 2:
+            raise ValueError(f"ActNorm.init: needs at least two examples to set a mean and a scale from, got "
+                             f"input of shape {tuple(x.shape)}")
+        if not isinstance(flat, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(flat))):
+            raise ValueError("ActNorm.init: the initialisation batch holds NaN or infinite values")
         mean = jnp.mean(flat, axis=0)
         std = jnp.std(flat, axis=0)
         return {"bias": -mean, "logs": -jnp.log(std + self.eps)}

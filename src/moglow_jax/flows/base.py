@@ -83,13 +83,24 @@ def check_context(layer: str, context: Any, context_dim: int, batch_shape: tuple
             f"{layer}: context must have shape batch_shape + ({context_dim},), got shape {tuple(context.shape)}"
         )
     try:
-        np.broadcast_shapes(context.shape[:-1], batch_shape)
+        if np.broadcast_shapes(context.shape[:-1], batch_shape) != tuple(batch_shape):
+            raise ValueError
     except ValueError:
         raise ValueError(
             f"{layer}: context batch shape {tuple(context.shape[:-1])} does not broadcast to the input's "
             f"batch shape {batch_shape}"
         ) from None
     return jnp.broadcast_to(context, batch_shape + (context_dim,))
+
+
+def check_params_dtype(layer: str, params: Params, x: Array) -> None:
+    """Parameters and input must share one floating dtype (mixed float32/float64 would fail inside ``lax.scan``
+    with a carry-type error, or silently compute in the wider one)."""
+    dtypes = {leaf.dtype for leaf in jax.tree_util.tree_leaves(params)
+              if hasattr(leaf, "dtype") and jnp.issubdtype(leaf.dtype, jnp.floating)}
+    if dtypes and dtypes != {x.dtype}:
+        raise ValueError(f"{layer}: parameters are {'/'.join(sorted(str(d) for d in dtypes))} but the input is "
+                         f"{x.dtype}; cast one to the other (jax.tree_util.tree_map(lambda a: a.astype(...), params))")
 
 
 def sum_last(v: Array, batch_shape: tuple[int, ...]) -> Array:

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .base import Array, Bijector, Params, check_input
+from .base import Array, Bijector, Params, check_input, check_params_dtype
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,15 @@ class Chain:
             params.append(p)
         return tuple(params)
 
+    def _check_params(self, where: str, params) -> None:
+        if not isinstance(params, (tuple, list)) or len(params) != len(self.bijectors):
+            got = len(params) if isinstance(params, (tuple, list)) else type(params).__name__
+            raise ValueError(f"Chain.{where}: expected a tuple of {len(self.bijectors)} parameter entries (one per "
+                             f"member), got {got}")
+
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("Chain.inverse", x, self.dim)
+        self._check_params("inverse", params)
         total = jnp.zeros(x.shape[:-1], x.dtype)
         for b, p in zip(self.bijectors, params):
             x, ld = b.inverse(p, x, context)
@@ -59,6 +66,7 @@ class Chain:
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("Chain.forward", z, self.dim)
+        self._check_params("forward", params)
         total = jnp.zeros(z.shape[:-1], z.dtype)
         for b, p in zip(reversed(self.bijectors), reversed(params)):
             z, ld = b.forward(p, z, context)
@@ -123,7 +131,16 @@ class Stack:
         _, params = lax.scan(body, x, jax.random.split(key, self.num_steps))
         return params
 
+    def _check_params(self, where: str, params, x) -> None:
+        leaves = jax.tree_util.tree_leaves(params)
+        counts = {leaf.shape[0] if getattr(leaf, "ndim", 0) else None for leaf in leaves}
+        if counts != {self.num_steps}:
+            raise ValueError(f"Stack.{where}: parameters are stacked for {sorted(counts, key=str)} steps, the stack "
+                             f"has num_steps={self.num_steps}")
+        check_params_dtype(f"Stack.{where}", params, x)
+
     def _loop(self, fn, params, x, context, reverse: bool):
+        self._check_params("forward" if reverse else "inverse", params, x)
         total = jnp.zeros(x.shape[:-1], x.dtype)
         if self.unroll:
             order = range(self.num_steps - 1, -1, -1) if reverse else range(self.num_steps)

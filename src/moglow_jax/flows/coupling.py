@@ -118,7 +118,9 @@ class AffineCoupling:
 
     def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
         x, context = self._check("init", x, context)
-        return {"conditioner": self.conditioner.init(key, x[..., : self.split], context)}
+        variables = self.conditioner.init(key, x[..., : self.split], context)
+        # Flax initialises float32 whatever the data; the parameters follow the data's dtype instead.
+        return {"conditioner": jax.tree_util.tree_map(lambda a: a.astype(x.dtype), variables)}
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x, context = self._check("inverse", x, context)
