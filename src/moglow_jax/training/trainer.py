@@ -7,6 +7,7 @@ so ``resume`` continues exactly as an uninterrupted run would. Devices and multi
 
 from __future__ import annotations
 
+import errno
 import math
 import signal
 import time
@@ -56,17 +57,26 @@ class _Checkpointer:
     def __init__(self, run: Run, keep: int):
         import orbax.checkpoint as ocp
 
-        self.ocp, self.manager = ocp, run.checkpoint_manager(keep)
+        self.ocp, self.manager, self.run = ocp, run.checkpoint_manager(keep), run
 
     def latest(self):
         return self.manager.latest_step()
 
     def save(self, step: int, state) -> None:
+        """Write a checkpoint (orbax writes it under a temporary name and renames it when complete, so an
+        interrupted write never replaces a good checkpoint); a full disk stops training with a clear message."""
         if self.manager.latest_step() == step:
             return
         host = jax.tree_util.tree_map(lambda x: np.asarray(x.addressable_data(0)), state)
-        self.manager.save(step, args=self.ocp.args.StandardSave(host), force=True)
-        self.manager.wait_until_finished()
+        try:
+            self.manager.save(step, args=self.ocp.args.StandardSave(host), force=True)
+            self.manager.wait_until_finished()
+        except OSError as e:
+            if e.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise TrainingError(f"no space left on the device while writing checkpoint {step} in "
+                                    f"{self.run.checkpoint_dir}; the last complete checkpoint (step {self.latest()}) "
+                                    f"is kept. Free some space and continue with --resume") from None
+            raise
 
 
 class _StopOnSignal:
