@@ -249,8 +249,10 @@ def test_generation_plan_equals_the_plain_flow(name, batch, x64):
         state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead], g)
         z = jax.random.normal(jax.random.PRNGKey(3), (batch, cfg.pose_dim), jnp.float64)
         c = controls[:, cfg.tau + cfg.lookahead]
-        fast, s_fast = mg.generate_from_latent(cfg, params, state, c, z)
-        plain, s_plain = mg.generate_from_latent(cfg, params, state, c, z, plan=False)
+        run = jax.jit(lambda p, s, c, z, plan: mg.generate_from_latent(cfg, p, s, c, z, None if plan else False),
+                      static_argnums=4)
+        fast, s_fast = run(params, state, c, z, True)
+        plain, s_plain = run(params, state, c, z, False)
         np.testing.assert_allclose(fast, plain, rtol=1e-10, atol=1e-10)
         for a, b in zip(jax.tree_util.tree_leaves(s_fast), jax.tree_util.tree_leaves(s_plain)):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)

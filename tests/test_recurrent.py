@@ -34,7 +34,7 @@ def test_lstm_cell_equals_textbook_cell():
         (p,) = recurrent.init_network(k[0], "lstm", 5, 6, 1, True, jnp.float64)
         gx = 3.0 * jax.random.normal(k[1], (4, 24), jnp.float64)  # large pre-activations: saturated gates too
         h, c = (jax.random.normal(kk, (4, 6), jnp.float64) for kk in k[2:])
-        for got, want in zip(recurrent._cell("lstm", p, gx, h, c), textbook_lstm_cell(p, gx, h, c)):
+        for got, want in zip(recurrent.cell("lstm", p, gx, h, c), textbook_lstm_cell(p, gx, h, c)):
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
 
 
