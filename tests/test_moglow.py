@@ -301,3 +301,16 @@ def test_latents_of_the_wrong_shape_are_named():
     state = mg.initial_state(TINY, poses[:, :3], controls[:, :3])
     with pytest.raises(ValueError, match=r"z must have shape \(2, 7\)"):
         mg.generate_from_latent(TINY, params, state, controls[:, 3], jnp.zeros((2, 6)))
+
+
+def test_states_from_another_model_and_bad_options_are_named():
+    params, poses, controls, _ = make(TINY)
+    other = replace(TINY, hidden=5)
+    state = mg.initial_state(other, poses[:, :3], controls[:, :3])
+    with pytest.raises(ValueError, match=r"the state does not belong to this model"):
+        mg.step(TINY, params, state, controls[:, 3], jax.random.PRNGKey(0))
+    good = mg.initial_state(TINY, poses[:, :3], controls[:, :3])
+    with pytest.raises(ValueError, match=r"pose must have shape \(2, 7\)"):
+        mg.log_prob_step(TINY, params, good, poses[:, 3, :6], controls[:, 3])
+    with pytest.raises(ValueError, match="scale_kind must be"):
+        replace(TINY, scale_kind="softplus")

@@ -192,6 +192,19 @@ def _stream_state(cfg: MoGlowConfig, history: windows.History) -> StreamState:
     return StreamState(stack(h), stack(c), *history)
 
 
+def _check_state(cfg: MoGlowConfig, state) -> None:
+    """A rollout state made for this configuration (from :func:`initial_state` or a previous step)."""
+    if not isinstance(state, StreamState):
+        raise ValueError(f"MoGlow: state must be a StreamState (moglow.initial_state), got {type(state).__name__}")
+    want = recurrent.zero_state(cfg.network, cfg.num_layers, 1, cfg.hidden)[0].shape
+    b = state.poses.shape[0] if state.poses.ndim == 3 else None
+    if (state.poses.ndim != 3 or state.poses.shape[1:] != (cfg.tau, cfg.pose_dim)
+            or state.h.shape != (cfg.flow_steps, want[0], b, want[2])):
+        raise ValueError(f"MoGlow: the state does not belong to this model: poses {tuple(state.poses.shape)}, "
+                         f"conditioner state {tuple(state.h.shape)}; expected (batch, {cfg.tau}, {cfg.pose_dim}) and "
+                         f"({cfg.flow_steps}, {want[0]}, batch, {want[2]})")
+
+
 def _advance(state: StreamState, h, c, pose, controls) -> StreamState:
     return StreamState(h, c, *windows.advance(state.history, pose, controls))
 
@@ -222,6 +235,7 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     ``plan``: a :class:`moglow_generation.GenerationPlan` precomputed by a rollout (:func:`generation_plan`),
     None to build one in this call, or False for the plain path (each flow step's layers in turn; same values).
     """
+    _check_state(cfg, state)
     control = windows.check_control(cfg, state.history, control)
     z = windows.float_array("MoGlow", "z", z, f"(batch, {cfg.pose_dim})")
     if z.shape != state.poses.shape[:1] + (cfg.pose_dim,):
@@ -259,7 +273,11 @@ def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperatur
 
 def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control) -> tuple[Array, Array, StreamState]:
     """Streaming normalising direction: ``(log p(x_t | past), z_t, next state)`` for one frame."""
+    _check_state(cfg, state)
     control = windows.check_control(cfg, state.history, control)
+    pose = windows.float_array("MoGlow", "pose", pose, f"(batch, {cfg.pose_dim})")
+    if pose.shape != state.poses.shape[:1] + (cfg.pose_dim,):
+        raise ValueError(f"MoGlow: pose must have shape ({state.poses.shape[0]}, {cfg.pose_dim}), got {pose.shape}")
     cond, controls = windows.frame_cond(state.history, control)
     actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
 

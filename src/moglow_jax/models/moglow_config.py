@@ -50,6 +50,10 @@ class MoGlowConfig:
             raise ValueError(f"MoGlowConfig.dropout must be in [0, 1), got {self.dropout}")
         if self.network not in recurrent.GATES:
             raise ValueError(f"MoGlowConfig.network must be one of {sorted(recurrent.GATES)}, got {self.network!r}")
+        if self.scale_kind not in ("sigmoid", "exp", "additive"):
+            raise ValueError(f"MoGlowConfig.scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
+        if self.pose_dim < 2:
+            raise ValueError(f"MoGlowConfig.pose_dim must be >= 2 (a coupling passes half of it through), got {self.pose_dim}")
         if self.schedule not in ("wavefront", "sequential"):
             raise ValueError(f"MoGlowConfig.schedule must be 'wavefront' or 'sequential', got {self.schedule!r}")
 
