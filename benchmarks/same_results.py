@@ -38,6 +38,12 @@ def fields(cls, **kw):
 def f64(tree):
     return jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
 
+def moved(params, seed=0):
+    """Every parameter moved by a fixed pseudo-random amount, away from the identity initialisation."""
+    leaves, tree = jax.tree_util.tree_flatten(params)
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
+    return jax.tree_util.tree_unflatten(tree, [a + 0.1 * jax.random.normal(k, a.shape, a.dtype) for a, k in zip(leaves, keys)])
+
 def data(key, b, n, d, c):
     k1, k2 = jax.random.split(key)
     return jax.random.normal(k1, (b, n, d), jnp.float64), jax.random.normal(k2, (b, n, c), jnp.float64)
@@ -53,11 +59,7 @@ for name, kw in variants.items():
     cfg = fields(mg.MoGlowConfig, pose_dim=7, control_dim=3, tau=3, flow_steps=3, hidden=8, dropout=0.0, **kw)
     poses, controls = data(jax.random.PRNGKey(0), 3, 16, 7, 3)
     g = jax.random.normal(jax.random.PRNGKey(5), (3, cfg.global_dim), jnp.float64) if cfg.global_dim else None
-    params = f64(mg.init(cfg, jax.random.PRNGKey(1), poses, controls, g, dtype=jnp.float64))
-    # Away from the identity: every parameter moved by a fixed pseudo-random amount.
-    leaves, tree = jax.tree_util.tree_flatten(params)
-    keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
-    params = jax.tree_util.tree_unflatten(tree, [a + 0.1 * jax.random.normal(k, a.shape, a.dtype) for a, k in zip(leaves, keys)])
+    params = moved(f64(mg.init(cfg, jax.random.PRNGKey(1), poses, controls, g, dtype=jnp.float64)), 2)
     nll = mg.nll(cfg, params, poses, controls, g)
     z = mg.encode(cfg, params, poses, controls, g)
     x = mg.sample(cfg, params, jax.random.PRNGKey(3), controls, poses[:, :3], 0.8, 16 - 3 - cfg.lookahead, g)
@@ -65,21 +67,17 @@ for name, kw in variants.items():
 
 cfg = fields(fg.FixedGlowConfig, pose_dim=5, control_dim=2, num_levels=3, flow_steps=2, hidden=6, window=8)
 poses, controls = data(jax.random.PRNGKey(0), 2, 8, 5, 2)
-params = fg.init(cfg, jax.random.PRNGKey(1), poses, controls, dtype=jnp.float64)
-leaves, tree = jax.tree_util.tree_flatten(params)
-params = jax.tree_util.tree_unflatten(tree, [a + 0.1 * jax.random.normal(jax.random.PRNGKey(i), a.shape, a.dtype) for i, a in enumerate(leaves)])
-out["fixed"] = {"nll": float(fg.nll(cfg, params, poses, controls)),
-                "x": np.asarray(fg.sample(cfg, params, jax.random.PRNGKey(3), controls, 0.8)).tolist()}
+params = moved(fg.init(cfg, jax.random.PRNGKey(1), poses, controls, dtype=jnp.float64))
+x = fg.sample(cfg, params, jax.random.PRNGKey(3), controls, 0.8)
+out["fixed"] = {"nll": float(fg.nll(cfg, params, poses, controls)), "x": np.asarray(x).tolist()}
 
 for output in ("gauss", "mse"):  # float32: the baselines' sampler before the change had no float64 path
   with jax.enable_x64(False):
     cfg = bl.BaselineConfig(pose_dim=4, control_dim=2, tau=3, hidden=8, dropout=0.0, output=output)
     poses, controls = (a.astype(jnp.float32) for a in data(jax.random.PRNGKey(0), 2, 12, 4, 2))
-    params = bl.init(cfg, jax.random.PRNGKey(1), dtype=jnp.float32)
-    leaves, tree = jax.tree_util.tree_flatten(params)
-    params = jax.tree_util.tree_unflatten(tree, [a + 0.1 * jax.random.normal(jax.random.PRNGKey(i), a.shape, a.dtype) for i, a in enumerate(leaves)])
-    out["lstm_" + output] = {"nll": float(bl.loss(cfg, params, poses, controls)),
-                             "x": np.asarray(bl.sample(cfg, params, jax.random.PRNGKey(3), controls, poses[:, :3], 0.8, 9)).tolist()}
+    params = moved(bl.init(cfg, jax.random.PRNGKey(1), dtype=jnp.float32))
+    x = bl.sample(cfg, params, jax.random.PRNGKey(3), controls, poses[:, :3], 0.8, 9)
+    out["lstm_" + output] = {"nll": float(bl.loss(cfg, params, poses, controls)), "x": np.asarray(x).tolist()}
 json.dump(out, open(sys.argv[1], "w"))
 '''
 
