@@ -255,9 +255,9 @@ def child(args) -> dict:
 
     from moglow_jax.models import moglow
 
-    shapes = jax.eval_shape(lambda: moglow.init(cfg, jax.random.PRNGKey(0), jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1,
-                                                                                             cfg.pose_dim)),
-                                                jax.numpy.zeros((1, cfg.tau + cfg.lookahead + 1, cfg.control_dim))))
+    n = cfg.tau + cfg.lookahead + 2  # two predicted frames: actnorm's init needs two examples
+    shapes = jax.eval_shape(lambda: moglow.init(cfg, jax.random.PRNGKey(0), jax.numpy.zeros((1, n, cfg.pose_dim)),
+                                                jax.numpy.zeros((1, n, cfg.control_dim))))
     out = {"workload": args.what, "config": cfg.to_dict(), "parameters": moglow.count_parameters(shapes)}
     if args.what == "train":
         out["result"] = bench_train(cfg, args.batch, args.frames, args.repeats)

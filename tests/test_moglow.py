@@ -190,10 +190,10 @@ def test_gradients_finite_and_dropout_changes_only_past_poses():
 
 def test_paper_parameter_counts():
     cfg = mg.preset("paper")
-    shapes = jax.eval_shape(lambda: mg.init(cfg, jax.random.PRNGKey(0), jnp.zeros((1, 11, 63)), jnp.zeros((1, 11, 3))))
+    shapes = jax.eval_shape(lambda: mg.init(cfg, jax.random.PRNGKey(0), jnp.zeros((2, 11, 63)), jnp.zeros((2, 11, 3))))
     assert mg.count_parameters(shapes) == 73_794_544
     cfg1 = replace(cfg, two_biases=False)
-    shapes1 = jax.eval_shape(lambda: mg.init(cfg1, jax.random.PRNGKey(0), jnp.zeros((1, 11, 63)), jnp.zeros((1, 11, 3))))
+    shapes1 = jax.eval_shape(lambda: mg.init(cfg1, jax.random.PRNGKey(0), jnp.zeros((2, 11, 63)), jnp.zeros((2, 11, 3))))
     assert mg.count_parameters(shapes1) == 73_729_008
 
 
