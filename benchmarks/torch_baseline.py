@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/torch_baseline.py --preset paper --set hidden=128 --set flow_steps=8 --batch 32 --pairs 20
     .venv/bin/python benchmarks/torch_baseline.py --preset paper --batch 100 --pairs 4
 
-The issue states the PyTorch reference's times on "a machine like this one", but this machine's speed drifts by
+The PyTorch reference's times are given for "a machine like this one", but this machine's speed drifts by
 up to 2x between minutes (other tenants), so a ratio against figures measured elsewhere, or minutes apart, is
 mostly noise. This script measures the ratio the way `paired_ab.py` compares two versions of our code: both
 training steps in one process, timed call by call in alternating order (ABBA...), so drift hits both alike.
