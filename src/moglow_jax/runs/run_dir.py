@@ -1,0 +1,176 @@
+"""A run directory: everything a training run saves, and the one place that reads and writes it.
+
+Layout::
+
+    run_dir/config.json         the full configuration (model and training), :class:`~.config.TrainConfig`
+    run_dir/normaliser.json     feature means and standard deviations (sampling and evaluation use them)
+    run_dir/skeleton.json       the pose's joint names (pose-vector order) and each joint's parent index
+    run_dir/rig.json            the capture's BVH rig (hierarchy, channels, units), for BVH output
+    run_dir/metrics.jsonl       one JSON object per logged step or validation
+    run_dir/curves.png          training and validation curves
+    run_dir/checkpoints/<step>  orbax checkpoints (written atomically; the last ``keep_checkpoints`` kept)
+
+Every JSON file is written to a temporary name and renamed, so a crash never leaves half a file. A checkpoint
+holds the parameters, the optimiser state, the step and the random key.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..data.dataset import Normaliser
+from ..data.rig import RIG_FILE, Rig, load_rig
+from .config import TrainConfig
+
+CONFIG_FILE = "config.json"
+NORMALISER_FILE = "normaliser.json"
+SKELETON_FILE = "skeleton.json"
+METRICS_FILE = "metrics.jsonl"
+CURVES_FILE = "curves.png"
+CHECKPOINTS = "checkpoints"
+
+
+class RunError(RuntimeError):
+    """A run directory that cannot be used as asked (the message names the file)."""
+
+
+def _write_json(path: Path, value) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(value, indent=1))
+    tmp.replace(path)
+
+
+def _read_json(path: Path, what: str):
+    if not path.exists():
+        raise RunError(f"{path}: missing ({what}); is {path.parent} a run directory written by `moglow-jax train`?")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RunError(f"{path}: not valid JSON ({e})") from None
+
+
+class Run:
+    """A run directory at ``path`` (created by :meth:`create`, read by the other methods)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r})"
+
+    # ------------------------------------------------------------------------------------ files
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / METRICS_FILE
+
+    @property
+    def curves_path(self) -> Path:
+        return self.path / CURVES_FILE
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.path / CHECKPOINTS
+
+    def exists(self) -> bool:
+        return (self.path / CONFIG_FILE).exists()
+
+    def create(self, cfg: TrainConfig, normaliser: Normaliser, joints, parents, rig: Rig | None = None) -> None:
+        """Write the configuration, normaliser, skeleton and (if not already there) the rig."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        cfg.save(self.path / CONFIG_FILE)
+        _write_json(self.path / NORMALISER_FILE, normaliser.to_dict())
+        self.save_skeleton(joints, parents)
+        if rig is not None and not (self.path / RIG_FILE).exists():
+            rig.save(self.path)
+
+    def config(self) -> TrainConfig:
+        d = _read_json(self.path / CONFIG_FILE, "the run's configuration")
+        try:
+            return TrainConfig.from_dict(d)
+        except (TypeError, ValueError) as e:
+            raise RunError(f"{self.path / CONFIG_FILE}: not a configuration this version reads ({e})") from None
+
+    def normaliser(self) -> Normaliser:
+        return Normaliser.from_dict(_read_json(self.path / NORMALISER_FILE, "the feature normaliser"))
+
+    def save_skeleton(self, joints, parents) -> None:
+        joints, parents = [str(j) for j in joints], [int(p) for p in parents]
+        if len(joints) != len(parents):
+            raise RunError(f"skeleton: {len(joints)} joint names but {len(parents)} parents")
+        _write_json(self.path / SKELETON_FILE, {"joints": joints, "parents": parents})
+
+    def skeleton(self) -> tuple[list[str], list[int]]:
+        """``(joint names, parent indices)`` of the pose, in pose-vector order (-1: no parent)."""
+        path = self.path / SKELETON_FILE
+        if not path.exists() and (self.path / RIG_FILE).exists():  # runs saved before skeleton.json
+            rig = self.rig()
+            return list(rig.pose_joints), rig.pose_parents()
+        d = _read_json(path, "the pose's joint names and parents")
+        return list(d["joints"]), [int(p) for p in d["parents"]]
+
+    def rig(self) -> Rig:
+        return load_rig(self.path)
+
+    # ------------------------------------------------------------------------------ metrics
+
+    def append_metrics(self, row: dict) -> None:
+        with open(self.metrics_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def metrics(self) -> list[dict]:
+        if not self.metrics_path.exists():
+            return []
+        return [json.loads(line) for line in self.metrics_path.read_text().splitlines() if line.strip()]
+
+    # -------------------------------------------------------------------------- checkpoints
+
+    def checkpoint_manager(self, keep: int = 1000):
+        import orbax.checkpoint as ocp
+
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False, create=True)
+        return ocp.CheckpointManager(self.checkpoint_dir.absolute(), options=options)
+
+    def has_checkpoints(self) -> bool:
+        return self.checkpoint_dir.exists() and any(self.checkpoint_dir.iterdir())
+
+    def _restore(self, manager, args):
+        """The latest checkpoint, or a RunError naming it when it cannot be read, with the previous one offered."""
+        step = manager.latest_step()
+        if step is None:
+            raise RunError(f"no checkpoint in {self.checkpoint_dir}")
+        try:
+            return manager.restore(step, args=args)
+        except Exception as e:  # orbax and tensorstore raise many kinds for a damaged checkpoint
+            earlier = [s for s in manager.all_steps() if s < step]
+            offer = (f"the previous checkpoint is step {max(earlier)}: move the damaged one aside "
+                     f"(mv {self.checkpoint_dir / str(step)} {self.checkpoint_dir / (str(step) + '.damaged')}) and "
+                     f"run the command again" if earlier else "there is no earlier checkpoint")
+            raise RunError(f"checkpoint {step} in {self.checkpoint_dir} cannot be read ({type(e).__name__}: "
+                           f"{str(e)[:200]}); {offer}") from None
+
+    def restore_state(self, state_like, manager=None):
+        """The latest checkpoint's training state, shaped like ``state_like``."""
+        import jax
+        import orbax.checkpoint as ocp
+
+        abstract = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), state_like)
+        return self._restore(manager or self.checkpoint_manager(), ocp.args.StandardRestore(abstract))
+
+    def load(self) -> tuple[TrainConfig, dict, Normaliser]:
+        """Configuration, parameters (of the latest checkpoint) and normaliser, for sampling and evaluation."""
+        import orbax.checkpoint as ocp
+
+        if not self.exists():
+            raise RunError(f"{self.path} is not a run directory (no {CONFIG_FILE})")
+        cfg, normaliser = self.config(), self.normaliser()
+        restored = self._restore(self.checkpoint_manager(), ocp.args.StandardRestore())
+        return cfg, restored["params"], normaliser
+
+
+def load_params(run_dir) -> tuple[TrainConfig, dict, Normaliser]:
+    """``Run(run_dir).load()``: configuration, latest parameters and normaliser."""
+    return Run(run_dir).load()
