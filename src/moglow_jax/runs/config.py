@@ -55,7 +55,7 @@ class TrainConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
+    def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
         model_cls = registry.config_class(d.get("model_type", "moglow"))
         model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items()}
