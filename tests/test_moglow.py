@@ -85,7 +85,7 @@ def test_generation_layouts_agree(name, monkeypatch):
     with x64_context():
         cfg = VARIANTS[name]
         params, poses, controls, g = make(cfg, frames=15)
-        params = jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, params)
+        params = _f64(params)
         poses, controls = poses.astype(jnp.float64), controls.astype(jnp.float64)
         latents = jax.random.normal(jax.random.PRNGKey(8), (2, 15 - cfg.tau, cfg.pose_dim), jnp.float64)
         decode = lambda: mg.sample_from_latents(cfg, params, latents, controls, poses[:, : cfg.tau], g)
@@ -243,19 +243,18 @@ def test_generation_plan_equals_the_plain_flow(name, batch, x64):
     """The generation plan (a speed layout) and the plain path through each flow step's layers decode the same
     latent to the same pose and state (float64, 1e-10), for small (hoisted products) and large batches."""
     cfg = VARIANTS[name]
-    if True:
-        params, poses, controls, g = make(cfg, batch=batch)
-        params, poses, controls = _f64(params), poses.astype(jnp.float64), controls.astype(jnp.float64)
-        state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead], g)
-        z = jax.random.normal(jax.random.PRNGKey(3), (batch, cfg.pose_dim), jnp.float64)
-        c = controls[:, cfg.tau + cfg.lookahead]
-        run = jax.jit(lambda p, s, c, z, plan: mg.generate_from_latent(cfg, p, s, c, z, None if plan else False),
-                      static_argnums=4)
-        fast, s_fast = run(params, state, c, z, True)
-        plain, s_plain = run(params, state, c, z, False)
-        np.testing.assert_allclose(fast, plain, rtol=1e-10, atol=1e-10)
-        for a, b in zip(jax.tree_util.tree_leaves(s_fast), jax.tree_util.tree_leaves(s_plain)):
-            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+    params, poses, controls, g = make(cfg, batch=batch)
+    params, poses, controls = _f64(params), poses.astype(jnp.float64), controls.astype(jnp.float64)
+    state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau + cfg.lookahead], g)
+    z = jax.random.normal(jax.random.PRNGKey(3), (batch, cfg.pose_dim), jnp.float64)
+    c = controls[:, cfg.tau + cfg.lookahead]
+    run = jax.jit(lambda p, s, c, z, plan: mg.generate_from_latent(cfg, p, s, c, z, None if plan else False),
+                  static_argnums=4)
+    fast, s_fast = run(params, state, c, z, True)
+    plain, s_plain = run(params, state, c, z, False)
+    np.testing.assert_allclose(fast, plain, rtol=1e-10, atol=1e-10)
+    for a, b in zip(jax.tree_util.tree_leaves(s_fast), jax.tree_util.tree_leaves(s_plain)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
 
 
 def test_fused_backward_off_gives_forward_mode_and_the_same_gradient(x64):

@@ -196,7 +196,8 @@ def _check_state(cfg: MoGlowConfig, state) -> None:
     """A rollout state made for this configuration (from :func:`initial_state` or a previous step)."""
     if not isinstance(state, StreamState):
         raise ValueError(f"MoGlow: state must be a StreamState (moglow.initial_state), got {type(state).__name__}")
-    want = recurrent.zero_state(cfg.network, cfg.num_layers, 1, cfg.hidden)[0].shape
+    # The shape of a fresh state, without allocating one (this runs on every streamed frame).
+    want = jax.eval_shape(lambda: recurrent.zero_state(cfg.network, cfg.num_layers, 1, cfg.hidden))[0].shape
     b = state.poses.shape[0] if state.poses.ndim == 3 else None
     if (state.poses.ndim != 3 or state.poses.shape[1:] != (cfg.tau, cfg.pose_dim)
             or state.h.shape != (cfg.flow_steps, want[0], b, want[2])):
