@@ -85,6 +85,15 @@ def test_featurised_splits_cache_and_windows(data_dir, tmp_path, monkeypatch):
     halves = [D.WindowSampler.from_clips(aug, norm, 40, 8, 3, shard=(i, 2)).batch(5)["poses"] for i in range(2)]
     np.testing.assert_array_equal(np.concatenate(halves), b1["poses"])
 
+    # Dropping the constants: the model sees the 61 varying features, unposes restores the constants exactly.
+    drop = D.Normaliser.from_dict(D.Normaliser.fit(aug, drop_constant=True).to_dict())
+    assert drop.drop_constant and drop.feature_dim == 61
+    y = drop.poses(x[:50])
+    np.testing.assert_array_equal(y, norm.poses(x[:50])[:, varying])
+    np.testing.assert_allclose(drop.unposes(y), x[:50], atol=1e-12)
+    windows = D.WindowSampler.from_clips(aug, drop, window=40, batch_size=8, seed=3).batch(5)["poses"]
+    np.testing.assert_array_equal(windows, b1["poses"][..., varying])  # and no jitter anywhere
+
 
 def test_sampler_memory_grows_with_frames_not_windows(data_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path))

@@ -74,6 +74,8 @@ def test_configuration_overrides_and_errors():
         build_config("tiny", ["hidden"])
     with pytest.raises(ValueError, match="unknown preset"):
         build_config("huge")
+    with pytest.raises(ValueError, match="constant_features must be 'jitter' or 'drop'"):
+        build_config("tiny", ["constant_features=remove"])
     paper = build_config("paper")
     assert (paper.batch_size, paper.steps, paper.peak_lr, paper.warmup, paper.floor_lr, paper.clip_value, paper.clip_norm) == (
         100, 80_000, 1e-3, 1000, 1e-4, 5.0, 100.0)
@@ -161,11 +163,16 @@ def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):
 
 def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     run = tmp_path / "run"
-    sets = [arg for o in QUICK for arg in ("--set", o)]
-    rc = cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sets])
+    # The model sees the 61 varying pose features; the sampler restores the two constants (the hips' local x, z).
+    sets = [arg for o in [*QUICK, "constant_features=drop"] for arg in ("--set", o)]
+    capsys.readouterr()
+    assert cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sets]) == 2
+    assert "--set pose_dim=61" in capsys.readouterr().err
+    rc = cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sets,
+                   "--set", "pose_dim=61"])
     assert rc == 0
     saved = json.loads((run / "config.json").read_text())
-    assert saved["model"]["hidden"] == 8 and saved["steps"] == 6
+    assert saved["model"]["hidden"] == 8 and saved["steps"] == 6 and saved["model"]["pose_dim"] == 61
     out = tmp_path / "sample"
     rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "40", "--render-frames",
                    "10", "--samples", "2"])

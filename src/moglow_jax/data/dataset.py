@@ -189,7 +189,10 @@ CONSTANT_FEATURE_JITTER_M = 1e-3
 class Normaliser:
     """Per-feature mean and standard deviation (poses: D values, controls: C values), saved with a model.
 
-    ``constant``: pose features with no variance in the fitting data (see :data:`CONSTANT_FEATURE_JITTER_M`).
+    ``constant``: pose features with no variance in the fitting data. With ``drop_constant`` False they stay in
+    the model's input, normalised with :data:`CONSTANT_FEATURE_JITTER_M` and jittered; with it True the model
+    sees only the varying features (:attr:`feature_dim` of them) and :meth:`unposes` puts the constants back at
+    their value.
     """
 
     pose_mean: np.ndarray
@@ -197,37 +200,57 @@ class Normaliser:
     control_mean: np.ndarray
     control_std: np.ndarray
     constant: np.ndarray = None
+    drop_constant: bool = False
 
     def __post_init__(self):
         if self.constant is None:
             self.constant = np.zeros(len(self.pose_mean), bool)
         self.constant = np.asarray(self.constant, bool)
+        self.drop_constant = bool(self.drop_constant)
 
     @classmethod
-    def fit(cls, clips: list[Clip], eps: float = 1e-4) -> Normaliser:
+    def fit(cls, clips: list[Clip], eps: float = 1e-4, drop_constant: bool = False) -> Normaliser:
         poses = np.concatenate([c.features.pose_vectors() for c in clips])
         controls = np.concatenate([c.features.controls for c in clips])
         std = poses.std(0)
         constant = std < 1e-9
         std = np.where(constant, CONSTANT_FEATURE_JITTER_M, np.maximum(std, eps))
-        return cls(poses.mean(0), std, controls.mean(0), np.maximum(controls.std(0), eps), constant)
+        return cls(poses.mean(0), std, controls.mean(0), np.maximum(controls.std(0), eps), constant, drop_constant)
+
+    @property
+    def modelled(self) -> np.ndarray:
+        """Boolean mask of the pose features the model sees."""
+        return ~self.constant if self.drop_constant else np.ones(len(self.pose_mean), bool)
+
+    @property
+    def feature_dim(self) -> int:
+        """Pose features per frame the model sees (its ``pose_dim``)."""
+        return int(self.modelled.sum())
 
     def jitter(self, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Unit noise (normalised units) on the constant features; other features untouched."""
-        if not self.constant.any():
+        """Unit noise (normalised units) on the constant features the model sees; other features untouched."""
+        if self.drop_constant or not self.constant.any():
             return poses
         poses = poses.copy()
         poses[..., self.constant] += rng.standard_normal(poses[..., self.constant].shape).astype(poses.dtype)
         return poses
 
     def poses(self, x):
-        return (x - self.pose_mean) / self.pose_std
+        """Raw pose vectors ``(..., D)`` to the model's normalised features ``(..., feature_dim)``."""
+        z = (x - self.pose_mean) / self.pose_std
+        return z[..., self.modelled] if self.drop_constant else z
+
+    def unposes(self, x):
+        """The model's features ``(..., feature_dim)`` to raw pose vectors ``(..., D)``."""
+        if not self.drop_constant:
+            return x * self.pose_std + self.pose_mean
+        x, m = np.asarray(x), self.modelled
+        full = np.broadcast_to(self.pose_mean, x.shape[:-1] + self.pose_mean.shape).astype(np.result_type(x, np.float64))
+        full[..., m] = x * self.pose_std[m] + self.pose_mean[m]
+        return full
 
     def controls(self, c):
         return (c - self.control_mean) / self.control_std
-
-    def unposes(self, x):
-        return x * self.pose_std + self.pose_mean
 
     def uncontrols(self, c):
         return c * self.control_std + self.control_mean
@@ -237,7 +260,7 @@ class Normaliser:
 
     @classmethod
     def from_dict(cls, d: dict) -> Normaliser:
-        return cls(**{k: np.asarray(v, np.float64) for k, v in d.items()})
+        return cls(**{k: bool(v) if k == "drop_constant" else np.asarray(v, np.float64) for k, v in d.items()})
 
 
 @dataclass

@@ -41,6 +41,10 @@ class TrainConfig:
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
+    #: Pose features that never vary in the training data (the hips' local x and z): ``jitter`` keeps them in
+    #: the model, normalised to 1 mm and jittered; ``drop`` models only the others (set the model's
+    #: ``pose_dim`` to their number: 61 for the Bandai skeleton) and restores the constants in every sample.
+    constant_features: str = "jitter"
     max_clips: int = 0  # 0: all clips of the split (a smaller number for quick runs and tests)
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
@@ -147,4 +151,6 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         from ..data.dataset import STYLES
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
+    if cfg.constant_features not in ("jitter", "drop"):
+        raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     return cfg

@@ -20,7 +20,11 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
         train = train[:: max(1, len(train) // cfg.max_clips)][: cfg.max_clips]
         val = val[:: max(1, len(val) // max(1, cfg.max_clips // 4))]
     train = D.augment(train, cfg.mirror, cfg.reverse)
-    normaliser = normaliser or D.Normaliser.fit(train)
+    normaliser = normaliser or D.Normaliser.fit(train, drop_constant=cfg.constant_features == "drop")
+    if normaliser.feature_dim != cfg.model.pose_dim:
+        dropped = f" ({int(normaliser.constant.sum())} constant features dropped)" if normaliser.drop_constant else ""
+        raise ValueError(f"the data have {normaliser.feature_dim} pose features per frame{dropped} but the model's "
+                         f"pose_dim is {cfg.model.pose_dim}: --set pose_dim={normaliser.feature_dim}")
     spec = registry.spec(cfg.model_type)
     multiple = spec.frame_multiple(cfg.model)
     if cfg.window_frames % multiple:
