@@ -53,6 +53,25 @@ def test_frechet_distance_and_diversity():
     assert M.diversity(same + rng.normal(size=same.shape)) > 0.5
 
 
+def test_spread_of_real_clips_with_similar_controls():
+    rng = np.random.default_rng(1)
+    pose, ctrl, root = rng.normal(size=(128, 2, 3)), rng.normal(size=(128, 3)), np.zeros((128, 3))
+    offset = np.array([0.3, 0.0, 0.4])  # the second clip: same controls, every joint moved by 0.5 m
+    far = ctrl + 50.0  # a third clip whose controls are nowhere near
+    identity = lambda poses, root: poses
+    two = M.similar_control_spread([pose, pose + offset], [root, root], [ctrl, ctrl], identity, segment=32, group=2)
+    # Two samples 0.5 m apart: each 0.25 m from their mean, times the sqrt(2 / 1) small-sample correction.
+    np.testing.assert_allclose(two["spread_m"], 0.25 * np.sqrt(2), rtol=1e-12)
+    assert two["control_distance"] == 0.0 and two["pieces"] == 8
+    # Neighbours are the nearest controls of *other* clips: the far clip is never a neighbour of the first two.
+    three = M.similar_control_spread([pose, pose + offset, 100 + pose], [root] * 3, [ctrl, ctrl, far], identity, 32, 2)
+    # Its own 4 pieces pair with one of theirs (173 m away: 122 m of spread); theirs still pair with each other (0.35 m).
+    assert three["control_distance"] > 0
+    assert 8 * 0.25 * np.sqrt(2) + 4 * 100 < 12 * three["spread_m"] < 8 * 0.25 * np.sqrt(2) + 4 * 150
+    # One clip alone has no neighbours.
+    assert np.isnan(M.similar_control_spread([pose], [root], [ctrl], identity, 32, 2)["spread_m"])
+
+
 QUICK = ["steps=3", "batch_size=4", "window_frames=16", "max_clips=4", "hidden=8", "val_every=100",
          "val_windows=4", "checkpoint_every=100", "log_every=1"]
 
@@ -76,6 +95,7 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     assert table["lstm_mse (lstm_mse)"]["diversity_m"] < 1e-9  # deterministic
     assert table["moglow (moglow)"]["diversity_m"] > 0.0
     assert 0.0 <= table["real data"]["skate_fraction"] < 0.2
+    assert table["real data"]["diversity_m"] > 0.0  # real clips with similar controls differ
     assert "| real data |" in (out / "report.md").read_text()
     # A folder of the user's own files: a renamed joint stops the command with the file named, or is skipped.
     from dataclasses import replace

@@ -5,7 +5,8 @@ MoGlow-type runs, 10 by default), hop ``T``; autoregressive models are scored on
 given the first ``tau``, the fixed-length model on the last ``T`` frames alone, so all score the same frames.
 Motion metrics: for every clip, each model generates along the clip's own controls from its first
 ``tau`` real poses (the fixed-length model from the controls alone), ``samples`` times; the same metrics are
-computed on the real clip.
+computed on the real clip. The real row's diversity is the spread of real clips with similar controls
+(:func:`metrics.similar_control_spread`), the ceiling a model's diversity should stay under.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from . import metrics as M
 from .likelihood import evaluate_windows
 
 NLL_FRAMES = 64
+#: Piece length (frames) for the spread of real clips with similar controls (1.6 s at 20 fps: one gait cycle or more).
+SPREAD_FRAMES = 32
 
 
 def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mismatch="stop"):
@@ -109,8 +112,12 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     toes = [clips[0].features.skeleton.pose_joints.index(n) for n in ("Toes_L", "Toes_R")]
     long_clips = [c for c in clips if c.features.num_frames >= tau + 16]
     real_worlds = [place_poses(c.features.poses[tau:], c.features.root[tau:]) for c in long_clips]
+    # The real row's "diversity" is the spread of real clips with similar controls (the ceiling for a model's).
+    parts = [[getattr(c.features, k)[tau:] for c in long_clips] for k in ("poses", "root", "controls")]
+    spread = M.similar_control_spread(*parts, place_poses, SPREAD_FRAMES, max(samples, 2))
     table = {"real data": {**_motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
-                           "diversity_m": None, "frechet_kinetic": None}}
+                           "diversity_m": spread["spread_m"], "similar_control_distance": spread["control_distance"],
+                           "frechet_kinetic": None}}
     real_feats = np.stack([M.kinetic_features(w, cfg0.fps) for w in real_worlds])
     for run, cfg, params, normaliser in loaded:
         name = f"{cfg.model_type} ({run.name})"

@@ -75,3 +75,36 @@ def diversity(samples: np.ndarray) -> float:
     if samples.shape[0] < 2:
         return float("nan")
     return float(np.linalg.norm(samples - samples.mean(0), axis=-1).mean() * np.sqrt(samples.shape[0] / (samples.shape[0] - 1)))
+
+
+def similar_control_spread(poses: list[np.ndarray], roots: list[np.ndarray], controls: list[np.ndarray],
+                           place, segment: int = 64, group: int = 3) -> dict:
+    """How much real motion varies for similar controls: the reference for :func:`diversity`.
+
+    Every clip (local poses ``(F, J, 3)``, root ``(F, 3)``, controls ``(F, C)``) is cut into non-overlapping
+    ``segment``-frame pieces. Each piece is grouped with the ``group - 1`` pieces of *other* clips whose controls
+    are nearest (RMS difference over the frames, each control channel divided by its spread); the group's
+    poses are placed along the piece's own root (``place(poses, root)``) and scored with :func:`diversity`, as
+    ``group`` samples of one control would be. Returns the mean spread (m) and the mean RMS control distance of
+    the neighbours (in control standard deviations), which says how similar "similar" was.
+    """
+    pieces = [(i, s) for i, p in enumerate(poses) for s in range(0, len(p) - segment + 1, segment)]
+    if len(pieces) < group or len({i for i, _ in pieces}) < 2:
+        return {"spread_m": float("nan"), "control_distance": float("nan"), "pieces": len(pieces)}
+    ctrl = np.stack([controls[i][s : s + segment] for i, s in pieces])
+    ctrl = ctrl / np.maximum(ctrl.reshape(-1, ctrl.shape[-1]).std(0), 1e-9)
+    flat = ctrl.reshape(len(pieces), -1)
+    sq = (flat**2).sum(1)
+    dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2 * flat @ flat.T, 0) / segment)
+    clip = np.array([i for i, _ in pieces])
+    dist[clip[:, None] == clip[None, :]] = np.inf  # neighbours come from other clips
+    spreads, gaps = [], []
+    for q, (i, s) in enumerate(pieces):
+        near = np.argsort(dist[q])[: group - 1]
+        near = near[np.isfinite(dist[q, near])]
+        root = roots[i][s : s + segment]
+        group_worlds = [place(poses[i][s : s + segment], root)]
+        group_worlds += [place(poses[pieces[n][0]][pieces[n][1] : pieces[n][1] + segment], root) for n in near]
+        spreads.append(diversity(np.stack(group_worlds)))
+        gaps.extend(dist[q, near])
+    return {"spread_m": float(np.nanmean(spreads)), "control_distance": float(np.mean(gaps)), "pieces": len(pieces)}
