@@ -33,7 +33,7 @@ def fields(cls, **kw):
     names = {f.name for f in dataclasses.fields(cls)}
     if "flow_steps" in kw and "flow_steps" not in names:
         kw["num_steps"] = kw.pop("flow_steps")
-    return cls(**kw)
+    return cls(**{k: v for k, v in kw.items() if k in names})  # settings an older tree lacks: its fixed behaviour
 
 def f64(tree):
     return jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
@@ -65,7 +65,9 @@ for name, kw in variants.items():
     x = mg.sample(cfg, params, jax.random.PRNGKey(3), controls, poses[:, :3], 0.8, 16 - 3 - cfg.lookahead, g)
     out["moglow_" + name] = {"nll": float(nll), "z": np.asarray(z).tolist(), "x": np.asarray(x).tolist()}
 
-cfg = fields(fg.FixedGlowConfig, pose_dim=5, control_dim=2, num_levels=3, flow_steps=2, hidden=6, window=8)
+# The unbounded scales every tree has (the default bounded ones are newer).
+cfg = fields(fg.FixedGlowConfig, pose_dim=5, control_dim=2, num_levels=3, flow_steps=2, hidden=6, window=8, scale_kind="sigmoid",
+             prior_clamp=0.0)
 poses, controls = data(jax.random.PRNGKey(0), 2, 8, 5, 2)
 params = moved(fg.init(cfg, jax.random.PRNGKey(1), poses, controls, dtype=jnp.float64))
 x = fg.sample(cfg, params, jax.random.PRNGKey(3), controls, 0.8)

@@ -7,10 +7,11 @@ Architecture (normalising direction), for blocks ``l = 0 .. L-1``:
 * ``K`` steps of actnorm, an invertible 1x1 convolution (the LU linear map at every frame) and an affine
   coupling whose network is a temporal convolution: frame ``t`` sees the pass-through half and the
   controls at frames ``t-1, t, t+1`` (one width-3 convolution, then two width-1 layers, the last
-  zero-initialised; same-padding with zeros; scale ``sigmoid(raw + 2) + 1e-6``);
+  zero-initialised; same-padding with zeros; scale chosen by ``scale_kind``, see below);
 * between blocks: a **split** factors ``D_l // 2`` channels out to a Gaussian prior whose mean and
   log-scale come from a zero-initialised width-3 convolution of the remaining channels and the controls
-  (Glow's learned prior), then a **squeeze** folds two consecutive frames into the channels
+  (Glow's learned prior; the log-scale soft-clamped to ``(-prior_clamp, prior_clamp)``), then a **squeeze**
+  folds two consecutive frames into the channels
   (``(T, D) -> (T/2, 2D)``; the controls are folded the same way);
 * after the last block the remaining channels have a prior conditioned on the (squeezed) controls.
 
@@ -18,6 +19,15 @@ Architecture (normalising direction), for blocks ``l = 0 .. L-1``:
 :func:`encode` maps ``x`` to standardised latents ``eps`` (each factored-out part divided by its prior's
 scale after subtracting its mean), a bijection whose log-determinant includes the priors' scales, so
 ``log p(x | c) = log N(eps; 0, I) + log_det``.
+
+Bounded scales. Generation divides by every coupling's scale and multiplies by every prior's ``exp(log-scale)``.
+With Glow's ``sigmoid(raw + 2) + 1e-6`` scale (``scale_kind="sigmoid"``) and an unbounded prior log-scale, one
+latent draw that pushes a coupling network outside the inputs it was trained on can drive a scale towards
+1e-6 (a million-fold expansion in one step) and the next prior's log-scale into the hundreds, and the sample
+overflows. The default couplings use ``log_scale = clamp * tanh(raw / clamp)`` (``scale_kind="exp"``) and the
+priors ``prior_clamp * tanh(log_scale / prior_clamp)``, so no step can expand a sample by more than ``e^clamp``
+and no prior by more than ``e^prior_clamp``. Runs saved before these settings existed load with the unbounded
+forms (``scale_kind="sigmoid"``, ``prior_clamp=0``), which they were trained with.
 """
 
 from __future__ import annotations
@@ -45,10 +55,20 @@ class FixedGlowConfig:
     flow_steps: int = 32
     hidden: int = 512
     window: int = 64  # frames per window (20 fps)
+    scale_kind: str = "exp"  # the couplings' scale (flows.coupling.coupling_scale): "exp" (bounded) or "sigmoid"
+    clamp: float = 2.0  # bound of the couplings' log-scale with scale_kind="exp"
+    prior_clamp: float = 3.0  # bound of the priors' log-scale; 0: unbounded
+
+    #: What a saved configuration without these keys was trained with.
+    LEGACY = {"scale_kind": "sigmoid", "prior_clamp": 0.0}
 
     def __post_init__(self):
         if self.num_levels < 1 or self.flow_steps < 1 or self.hidden < 1:
             raise ValueError("FixedGlowConfig: num_levels, flow_steps and hidden must be >= 1")
+        if self.scale_kind not in ("exp", "sigmoid"):
+            raise ValueError(f"FixedGlowConfig: scale_kind must be 'exp' or 'sigmoid', got {self.scale_kind!r}")
+        if not (self.clamp > 0 and self.prior_clamp >= 0):
+            raise ValueError(f"FixedGlowConfig: clamp must be > 0 and prior_clamp >= 0, got {self.clamp}, {self.prior_clamp}")
         if self.pose_dim < 2:
             raise ValueError("FixedGlowConfig: pose_dim must be >= 2")
 
@@ -137,9 +157,12 @@ def _prior_init(key, in_dim: int, out_dim: int, dtype):
     return {"w": jnp.zeros((3 * in_dim, 2 * out_dim), dtype), "b": jnp.zeros((2 * out_dim,), dtype)}
 
 
-def _prior(p, h: Array) -> tuple[Array, Array]:
+def _prior(cfg: FixedGlowConfig, p, h: Array) -> tuple[Array, Array]:
     out = temporal_features(h) @ p["w"] + p["b"]
-    return out[..., 0::2], out[..., 1::2]  # mean, log-scale
+    mean, log_scale = out[..., 0::2], out[..., 1::2]
+    if cfg.prior_clamp:
+        log_scale = cfg.prior_clamp * jnp.tanh(log_scale / cfg.prior_clamp)
+    return mean, log_scale
 
 
 # ------------------------------------------------------------------------------------------- model
@@ -162,7 +185,8 @@ def init(cfg: FixedGlowConfig, key: Array, poses, controls, dtype=jnp.float32):
             lu = linear.init(k1, x)
             x, _ = linear.inverse(lu, x)
             net = _init_net(k2, half + cd, cfg.hidden, 2 * (d - half), dtype)
-            x_b, _ = affine_normalise(x[..., half:], jnp.zeros(x.shape[:-1] + (2 * (d - half),), dtype), "sigmoid")
+            x_b, _ = affine_normalise(x[..., half:], jnp.zeros(x.shape[:-1] + (2 * (d - half),), dtype), cfg.scale_kind,
+                                      cfg.clamp)
             return jnp.concatenate([x[..., :half], x_b], axis=-1), {"actnorm": an, "linear": lu, "net": net}
 
         k_steps, k_prior = jax.random.split(keys[level])
@@ -178,7 +202,7 @@ def init(cfg: FixedGlowConfig, key: Array, poses, controls, dtype=jnp.float32):
     return params
 
 
-def _steps_normalise(d: int, steps, x, c):
+def _steps_normalise(cfg: FixedGlowConfig, d: int, steps, x, c):
     actnorm, linear, half = ActNorm(d), LULinear(d), d // 2
 
     def body(carry, p):
@@ -186,19 +210,19 @@ def _steps_normalise(d: int, steps, x, c):
         x, l1 = actnorm.inverse(p["actnorm"], x)
         x, l2 = linear.inverse(p["linear"], x)
         h = _net(p["net"], jnp.concatenate([x[..., :half], c], axis=-1))
-        x_b, l3 = affine_normalise(x[..., half:], h, "sigmoid")
+        x_b, l3 = affine_normalise(x[..., half:], h, cfg.scale_kind, cfg.clamp)
         return (jnp.concatenate([x[..., :half], x_b], axis=-1), ld + l1 + l2 + l3), None
 
     (x, ld), _ = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), steps)
     return x, jnp.sum(ld, axis=-1)
 
 
-def _steps_generate(d: int, steps, z, c):
+def _steps_generate(cfg: FixedGlowConfig, d: int, steps, z, c):
     actnorm, linear, half = ActNorm(d), LULinear(d), d // 2
 
     def body(z, p):
         h = _net(p["net"], jnp.concatenate([z[..., :half], c], axis=-1))
-        x_b, _ = affine_generate(z[..., half:], h, "sigmoid")
+        x_b, _ = affine_generate(z[..., half:], h, cfg.scale_kind, cfg.clamp)
         x, _ = linear.forward(p["linear"], jnp.concatenate([z[..., :half], x_b], axis=-1))
         x, _ = actnorm.forward(p["actnorm"], x)
         return x, None
@@ -212,15 +236,15 @@ def encode(cfg: FixedGlowConfig, params, poses, controls) -> tuple[list[Array], 
     x, c = check_window(cfg, poses, controls)
     eps, log_det = [], jnp.zeros(x.shape[0], x.dtype)
     for level, (d, _, split) in enumerate(cfg.level_dims()):
-        x, ld = _steps_normalise(d, params[level]["steps"], x, c)
+        x, ld = _steps_normalise(cfg, d, params[level]["steps"], x, c)
         log_det = log_det + ld
         if split:
             z_out, h = x[..., :split], x[..., split:]
-            mean, logs = _prior(params[level]["prior"], jnp.concatenate([h, c], axis=-1))
+            mean, logs = _prior(cfg, params[level]["prior"], jnp.concatenate([h, c], axis=-1))
             x, c = squeeze(h), squeeze(c)
         else:
             z_out = x
-            mean, logs = _prior(params[level]["prior"], c)
+            mean, logs = _prior(cfg, params[level]["prior"], c)
         eps.append((z_out - mean) * jnp.exp(-logs))
         log_det = log_det - jnp.sum(logs, axis=(-2, -1))
     return eps, log_det
@@ -238,12 +262,12 @@ def decode(cfg: FixedGlowConfig, params, eps: list[Array], controls) -> Array:
         c = cs[level]
         if split:
             h = unsqueeze(x)
-            mean, logs = _prior(params[level]["prior"], jnp.concatenate([h, c], axis=-1))
+            mean, logs = _prior(cfg, params[level]["prior"], jnp.concatenate([h, c], axis=-1))
             x = jnp.concatenate([eps[level] * jnp.exp(logs) + mean, h], axis=-1)
         else:
-            mean, logs = _prior(params[level]["prior"], c)
+            mean, logs = _prior(cfg, params[level]["prior"], c)
             x = eps[level] * jnp.exp(logs) + mean
-        x = _steps_generate(d, params[level]["steps"], x, c)
+        x = _steps_generate(cfg, d, params[level]["steps"], x, c)
     return x
 
 

@@ -63,7 +63,8 @@ class TrainConfig:
         d = dict(d)
         model_cls = registry.config_class(d.get("model_type", "moglow"))
         model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items()}
-        d["model"] = model_cls(**model)
+        # Settings added since a run was saved take the value the run was trained with, not today's default.
+        d["model"] = model_cls(**{**getattr(model_cls, "LEGACY", {}), **model})
         return cls(**d)
 
     def save(self, path) -> None:
