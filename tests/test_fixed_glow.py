@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -105,3 +107,34 @@ def test_fresh_model_gradients_finite_and_bad_shapes_raise():
         fg.nll(cfg, params, x[..., :4], c)
     with pytest.raises(ValueError, match="controls"):
         fg.nll(cfg, params, x, c[:, :4])
+
+
+def test_bounded_scales_keep_generation_finite_where_the_networks_ask_for_extremes():
+    """Generation divides by every coupling's scale and multiplies by every prior's: networks that ask for a
+    near-zero coupling scale and a huge prior scale overflow the unbounded forms, not the default bounded ones."""
+    legacy = replace(SMALL, scale_kind="sigmoid", prior_clamp=0.0)
+    eps = [jnp.ones(s) for s in fg.latent_shapes(SMALL, 2, 8)]
+    c = jnp.zeros((2, 8, SMALL.control_dim))
+    outs = {}
+    for cfg in (SMALL, legacy):
+        params = fg.init(cfg, jax.random.PRNGKey(0), *make(cfg, batch=2)[1:])
+        for level in params:
+            level["steps"]["net"]["b3"] = level["steps"]["net"]["b3"].at[..., 1::2].set(-50.0)  # raw scale
+            level["prior"]["b"] = level["prior"]["b"].at[1::2].set(500.0)  # log-scale
+        outs[cfg.scale_kind] = np.asarray(fg.decode(cfg, params, eps, c))
+    assert not np.isfinite(outs["sigmoid"]).all()
+    # Bounded: each prior scales by at most e^3 and each coupling step expands by at most e^2.
+    assert np.isfinite(outs["exp"]).all() and np.abs(outs["exp"]).max() < 1e8
+
+
+def test_saved_configurations_without_the_bounds_load_unbounded():
+    from moglow_jax.runs.config import TrainConfig, build_config
+
+    saved = build_config("tiny", model_type="fixed").to_dict()
+    assert saved["model"]["scale_kind"] == "exp"
+    for key in ("scale_kind", "clamp", "prior_clamp"):
+        del saved["model"][key]
+    old = TrainConfig.from_dict(saved).model
+    assert (old.scale_kind, old.prior_clamp) == ("sigmoid", 0.0)
+    with pytest.raises(ValueError, match="scale_kind must be 'exp' or 'sigmoid'"):
+        fg.FixedGlowConfig(scale_kind="tanh")
