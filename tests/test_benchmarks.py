@@ -33,3 +33,15 @@ def test_product_inventory_accounts_for_every_counted_flop(overrides):
     listed = sum(count * bound.product_flops(kind, args, frames)
                  for _, count, kind, _, args in bound.products(cfg, batch, frames))
     assert listed == pytest.approx(run.train_flops_per_frame(cfg) * batch * frames, rel=1e-12)
+
+
+@pytest.mark.parametrize("network", ["lstm", "gru", "ff"])
+def test_flops_counted_from_the_jaxpr_equal_the_shape_formula(network):
+    # The count the harness uses for every conditioner (flops.py) against the hand formula where one exists:
+    # per frame they agree exactly; what remains is per window, the K steps' LU weights (W = P L U: two d^3 products).
+    flops, run = _load("flops"), _load("run")
+    cfg = moglow.preset("paper", hidden=16, flow_steps=2, network=network)
+    poses, controls, params = run.random_model(cfg, 3, 5)
+    counted = flops.matmul_flops(lambda p: moglow.nll(cfg, p, poses, controls), params)
+    lu = cfg.flow_steps * 2 * 2 * cfg.pose_dim**3
+    assert counted == pytest.approx(run.flops_per_frame(cfg) * 3 * 5 + lu, rel=1e-12)
