@@ -1,4 +1,5 @@
-"""A long rollout from a trained MoGlow run: does it stay finite and inside the data's range of poses?
+"""A long rollout from a trained run (MoGlow, a baseline, or the fixed-length model's `sample_long`): does it stay
+finite and inside the data's range of poses?
 
     python experiments/locomotion/long_rollout.py --run outputs/locomotion-cpu/moglow --frames 10000 --temperature 1.0
 
@@ -30,7 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     cfg, params, normaliser = load_params(args.run)
-    total = args.frames + cfg.model.tau + cfg.model.lookahead
+    total = args.frames + getattr(cfg.model, "tau", 0) + getattr(cfg.model, "lookahead", 0)
     _, controls = paths.make_path(args.path, total, cfg.fps, 1.2, None)
     t0 = time.perf_counter()
     poses = generate_poses(cfg, params, normaliser, controls, 1, args.temperature, 0)[0]  # (F, J, 3)
