@@ -112,14 +112,20 @@ def _compare(a, b, rtol):
         np.testing.assert_allclose(za[k], zb[k], rtol=rtol, atol=rtol)
 
 
-def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, tmp_path):
-    single = _worker([str(tmp_path / "r1"), str(tmp_path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""})
-    _finish(single)
+@pytest.fixture(scope="module")
+def single_device_run(data_dir, cache, tmp_path_factory):
+    """The QUICK run on one device in its own process: the reference of both parallel tests (trained once)."""
+    path = tmp_path_factory.mktemp("single")
+    _finish(_worker([str(path / "run"), str(path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""}))
+    return path / "one.npz"
+
+
+def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, tmp_path, single_device_run):
     multi = _worker([str(tmp_path / "r4"), str(tmp_path / "four.npz"), str(data_dir), *QUICK],
                     {"XLA_FLAGS": "", "MOGLOW_TEST_CPU_DEVICES": "4"})  # trainer.split_cpu_into_devices(4)
     _finish(multi)
     assert int(np.load(tmp_path / "four.npz")["devices"]) == 4
-    _compare(tmp_path / "one.npz", tmp_path / "four.npz", 2e-4)
+    _compare(single_device_run, tmp_path / "four.npz", 2e-4)
 
 
 def test_cpu_device_count_choice_and_errors():
@@ -143,12 +149,10 @@ def test_cpu_device_count_choice_and_errors():
     assert split_cpu_into_devices(2) == 0 and split_cpu_into_devices(1) == 1
 
 
-def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):
+def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path, single_device_run):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    single = _worker([str(tmp_path / "s"), str(tmp_path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""})
-    _finish(single)
     procs = [
         _worker([str(tmp_path / "m"), str(tmp_path / "two.npz"), str(data_dir), *QUICK],
                 {"XLA_FLAGS": "", "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
@@ -158,7 +162,7 @@ def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path):
     for p in procs:
         _finish(p)
     assert int(np.load(tmp_path / "two.npz")["devices"]) == 2
-    _compare(tmp_path / "one.npz", tmp_path / "two.npz", 2e-4)
+    _compare(single_device_run, tmp_path / "two.npz", 2e-4)
 
 
 def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
