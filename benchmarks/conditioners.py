@@ -1,0 +1,66 @@
+"""Training throughput and matrix-product utilisation of every conditioner at the presets' sizes.
+
+    python benchmarks/conditioners.py --out benchmarks/results/conditioners.json
+
+Each row is ``run.py``'s training workload in a fresh subprocess (the trainer's compiled step, data parallel as
+the trainer runs it, median of ``--repeats`` steps after warm-up): frames/s, the step's matrix-product FLOPs
+counted from its jaxpr (``flops.py``, the same count for every conditioner), the GFLOP/s they make, and that over
+this machine's float32 matrix-product rate, measured before and after the rows (the mean of the two is used).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import run
+
+#: (row name, preset, model settings): the `cpu` preset's conditioner and the others at its K and H, and `demo`.
+ROWS = [
+    ("gated TCN, 6 blocks (cpu)", "cpu", []),
+    ("TCN, 6 blocks", "cpu", ["network=tcn"]),
+    ("LSTM, 2 layers", "cpu", ["network=lstm", "num_layers=2"]),
+    ("GRU, 2 layers", "cpu", ["network=gru", "num_layers=2"]),
+    ("feed-forward", "cpu", ["network=ff"]),
+    ("gated TCN, 6 blocks, K 4, H 64 (demo)", "demo", []),
+]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--frames", type=int, default=70)
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    before = run.run_child("cpu", "matmul", [])["result"]["gflops"]
+    rows = []
+    for name, preset, sets in ROWS:
+        r = run.run_child(preset, "train", sets, batch=args.batch, frames=args.frames, repeats=args.repeats)["result"]
+        rows.append({"conditioner": name, "preset": preset, "settings": sets, **{k: r[k] for k in (
+            "devices", "median_s", "p25_s", "p75_s", "frames_per_s", "train_flops_per_frame", "achieved_gflops", "compile_s")}})
+        print(json.dumps(rows[-1]), file=sys.stderr)
+    after = run.run_child("cpu", "matmul", [])["result"]["gflops"]
+    peak = (before + after) / 2
+    for r in rows:
+        r["utilisation_of_matmul_peak"] = r["achieved_gflops"] / peak
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    result = {"machine": run.machine(), "commit": commit, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+              "command": " ".join([Path(sys.executable).name, *sys.argv]), "batch": args.batch, "frames": args.frames,
+              "matmul_f32_gflops_before_after": [before, after], "rows": rows}
+    lines = ["| conditioner | step (s) | frames/s | matmul MFLOP per frame (counted) | GFLOP/s | of matmul peak |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['conditioner']} | {r['median_s']:.3f} | {r['frames_per_s']:,.0f} | {r['train_flops_per_frame'] / 1e6:.2f} | "
+              f"{r['achieved_gflops']:.1f} | {100 * r['utilisation_of_matmul_peak']:.0f}% |" for r in rows]
+    print("\n".join(lines))
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
