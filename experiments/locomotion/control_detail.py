@@ -1,0 +1,73 @@
+"""Does the model step because of the controls' fine detail? Skating along real clips' own controls, along the
+same root smoothed, and along the clips' mean control (a smooth path at the clip's own speed and curvature).
+
+    python experiments/locomotion/control_detail.py --run outputs/locomotion-cpu/moglow --clips 4 --out detail.json
+
+Every variant starts from the clip's first ``tau`` real poses and rolls out 3 samples at temperature 1.0 (one key);
+metrics as in ``moglow_jax.evaluation.metrics``, on the validation split's forward walks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from moglow_jax.data import dataset as D
+from moglow_jax.data.features import controls_from_root, gaussian_smooth, integrate_controls, place_poses
+from moglow_jax.evaluation import metrics as M
+from moglow_jax.models import registry
+from moglow_jax.runs import Run, load_params
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--clips", type=int, default=4)
+    ap.add_argument("--smooth-s", type=float, default=0.5)
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    cfg, params, norm = load_params(args.run)
+    m, spec = cfg.model, registry.spec(cfg.model_type)
+    joints, _ = Run(args.run).skeleton()
+    toes = [joints.index("Toes_L"), joints.index("Toes_R")]
+    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
+    walks = [c for c in D.load_split("val", args.data, settings) if c.content == "walk" and c.features.num_frames > 100]
+    rows = []
+    for clip in walks[: args.clips]:
+        ctrl, root = clip.features.controls, clip.features.root
+        smooth = gaussian_smooth(root, args.smooth_s * cfg.fps)
+        steady = integrate_controls(np.broadcast_to(ctrl.mean(0), ctrl.shape), root[0])
+        x0 = np.broadcast_to(norm.poses(clip.features.pose_vectors()[: m.tau]).astype(np.float32), (3, m.tau, m.pose_dim))
+        n = len(ctrl) - m.tau
+        for name, r in (("real", root), (f"root smoothed {args.smooth_s} s", smooth), ("mean control", steady)):
+            u = np.broadcast_to(norm.controls(controls_from_root(r)).astype(np.float32), (3,) + ctrl.shape)
+            z = jax.jit(lambda p, k, u, x0: spec.rollout(m, p, k, u, x0, 1.0, n))(params, jax.random.PRNGKey(0),
+                                                                                   jnp.asarray(u), jnp.asarray(x0))
+            sk = []
+            for sample in np.asarray(z, np.float64):
+                poses = norm.unposes(sample)
+                poses[..., norm.constant] = norm.pose_mean[norm.constant]
+                s = M.foot_skating(place_poses(poses.reshape(n, -1, 3), r[m.tau :]), cfg.fps, toes)
+                sk.append((s["skate_fraction"], s["contact_speed_ms"]))
+            rows.append({"clip": clip.name, "style": clip.style, "controls": name,
+                         "speed_ms": float(np.hypot(ctrl[:, 0], ctrl[:, 1]).mean() * cfg.fps),
+                         "skate_fraction": float(np.mean([a for a, _ in sk])),
+                         "contact_speed_ms": float(np.mean([b for _, b in sk]))})
+            print(json.dumps(rows[-1]))
+    kinds = dict.fromkeys(r["controls"] for r in rows)
+    mean = {v: float(np.mean([r["skate_fraction"] for r in rows if r["controls"] == v])) for v in kinds}
+    result = {"run": args.run, "rows": rows, "mean_skate_fraction": mean}
+    print(json.dumps(mean))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
