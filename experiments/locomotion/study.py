@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     lines = ["| run | steps | train min | T | val NLL | skating | contact m/s | jerk | diversity | FKD | non-finite |",
              "|---|---|---|---|---|---|---|---|---|---|---|",
              f"| real data | | | | | {real['skate_fraction']:.3f} | {real['contact_speed_ms']:.3f} | "
-             f"{real['jerk_ms3']:.1f} | | | |"]
+             f"{real['jerk_ms3']:.1f} | {real.get('diversity_m') or float('nan'):.3f} (similar controls) | | |"]
     for r in rows:
         vals = " | ".join("–" if r.get(c) is None else f"{r[c]:.3f}" if c != "jerk_ms3" and c != "frechet_kinetic"
                           else f"{r[c]:.1f}" for c in cols)
