@@ -52,3 +52,10 @@ def data_dir():
         pytest.skip(msg)
     return DATA_DIR
 
+
+
+@pytest.fixture(scope="session")
+def feature_cache(tmp_path_factory):
+    """One cache of featurised clips for every test that trains or evaluates (fresh per test session and worker,
+    so the splits are featurised once, not once per module)."""
+    return tmp_path_factory.mktemp("features")

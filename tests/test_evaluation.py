@@ -76,8 +76,8 @@ QUICK = ["steps=3", "batch_size=4", "window_frames=16", "max_clips=4", "hidden=8
          "val_windows=4", "checkpoint_every=100", "log_every=1"]
 
 
-def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path / "cache"))
+def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsys, feature_cache):
+    monkeypatch.setenv("MOGLOW_CACHE", str(feature_cache))
     runs = []
     for model in ("moglow", "lstm_mse"):
         run = tmp_path / model

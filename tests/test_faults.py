@@ -44,9 +44,9 @@ def params_of(state):
 
 
 @pytest.fixture(scope="module")
-def reference(data_dir, tmp_path_factory):
+def reference(data_dir, tmp_path_factory, feature_cache):
     """An uninterrupted run, and the cache its data went through."""
-    cache = tmp_path_factory.mktemp("cache")
+    cache = feature_cache
     mp = pytest.MonkeyPatch()
     mp.setenv("MOGLOW_CACHE", str(cache))
     out = trainer.train(build_config("tiny", QUICK), tmp_path_factory.mktemp("ref") / "run", data_dir, progress=False)

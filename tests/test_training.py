@@ -25,8 +25,8 @@ HERE = Path(__file__).resolve().parent
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cache")
+def cache(feature_cache):
+    path = feature_cache
     os.environ["MOGLOW_CACHE"] = str(path)
     yield path
     os.environ.pop("MOGLOW_CACHE", None)
