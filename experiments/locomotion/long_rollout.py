@@ -4,7 +4,8 @@ finite and inside the data's range of poses?
     python experiments/locomotion/long_rollout.py --run outputs/locomotion-cpu/moglow --frames 10000 --temperature 1.0
 
 Samples along a circle (1.2 m/s) from the mean pose and reports JSON: non-finite frames, and for every local
-joint coordinate (metres, root frame) how far the rollout goes outside the training clips' [min, max].
+joint coordinate (metres, root frame) how far the rollout goes outside the training clips' [min, max] (frames
+outside at all, and by more than 5 cm).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def main(argv=None) -> int:
     result = {"run": args.run, "frames": args.frames, "temperature": args.temperature, "path": args.path,
               "seconds": round(seconds, 1), "nonfinite_frames": int((~finite).sum()),
               "frames_outside_data_range": int((outside > 0).any(axis=(1, 2)).sum()),
+              "frames_outside_by_5cm": int((outside > 0.05).any(axis=(1, 2)).sum()),
               "largest_excursion_m": float(np.nanmax(outside)) if finite.any() else float("nan")}
     print(json.dumps(result, indent=2))
     if args.out:
