@@ -19,14 +19,19 @@ from pathlib import Path
 
 import run
 
-#: (row name, preset, model settings): the `cpu` preset's conditioner and the others at its K and H, and `demo`.
+#: (row name, preset, model settings, batch or None for --batch): the `cpu` preset's conditioner, the others at its
+#: K and H, the sizes of the settings study, and `demo`.
 ROWS = [
-    ("gated TCN, 6 blocks (cpu)", "cpu", []),
-    ("TCN, 6 blocks", "cpu", ["network=tcn"]),
-    ("LSTM, 2 layers", "cpu", ["network=lstm", "num_layers=2"]),
-    ("GRU, 2 layers", "cpu", ["network=gru", "num_layers=2"]),
-    ("feed-forward", "cpu", ["network=ff"]),
-    ("gated TCN, 6 blocks, K 4, H 64 (demo)", "demo", []),
+    ("gated TCN, 6 blocks (cpu)", "cpu", [], None),
+    ("TCN, 6 blocks", "cpu", ["network=tcn"], None),
+    ("LSTM, 2 layers", "cpu", ["network=lstm", "num_layers=2"], None),
+    ("GRU, 2 layers", "cpu", ["network=gru", "num_layers=2"], None),
+    ("feed-forward", "cpu", ["network=ff"], None),
+    ("gated TCN, K 4", "cpu", ["flow_steps=4"], None),
+    ("gated TCN, H 64", "cpu", ["hidden=64"], None),
+    ("gated TCN, batch 16", "cpu", [], 16),
+    ("gated TCN, 61 features", "cpu", ["pose_dim=61"], None),
+    ("gated TCN, K 4, H 64 (demo)", "demo", [], None),
 ]
 
 
@@ -39,9 +44,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     before = run.run_child("cpu", "matmul", [])["result"]["gflops"]
     rows = []
-    for name, preset, sets in ROWS:
-        r = run.run_child(preset, "train", sets, batch=args.batch, frames=args.frames, repeats=args.repeats)["result"]
-        rows.append({"conditioner": name, "preset": preset, "settings": sets, **{k: r[k] for k in (
+    for name, preset, sets, batch in ROWS:
+        r = run.run_child(preset, "train", sets, batch=batch or args.batch, frames=args.frames, repeats=args.repeats)["result"]
+        rows.append({"conditioner": name, "preset": preset, "settings": sets, "batch": batch or args.batch, **{k: r[k] for k in (
             "devices", "median_s", "p25_s", "p75_s", "frames_per_s", "train_flops_per_frame", "achieved_gflops", "compile_s")}})
         print(json.dumps(rows[-1]), file=sys.stderr)
     after = run.run_child("cpu", "matmul", [])["result"]["gflops"]
