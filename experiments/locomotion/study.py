@@ -51,7 +51,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    # The commit of the code that runs (the package's own checkout, which PYTHONPATH may point elsewhere).
+    package = Path(evaluate_runs.__code__.co_filename).parent
+    commit = subprocess.run(["git", "-C", str(package), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
     rows, real = [], None
     for run in map(Path, args.runs):
         facts = run_facts(run)
