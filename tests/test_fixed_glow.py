@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import jax
@@ -17,12 +18,19 @@ from .helpers import perturb
 SMALL = fg.FixedGlowConfig(pose_dim=5, control_dim=2, num_levels=3, flow_steps=2, hidden=6, window=8)
 
 
-def make(cfg, batch=3, frames=8, seed=0, dtype=jnp.float32):
+@functools.cache
+def _made(cfg, batch, frames, seed, dtype):
     k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(seed), 4)
     x = jax.random.normal(k1, (batch, frames, cfg.pose_dim), dtype)
     c = jax.random.normal(k2, (batch, frames, cfg.control_dim), dtype)
-    params = perturb(fg.init(cfg, k3, x, c, dtype), k4)
-    return params, x, c
+    params = jax.jit(lambda k, x, c: fg.init(cfg, k, x, c, dtype))(k3, x, c)  # one compilation, not op by op
+    return params, perturb(params, k4), x, c
+
+
+def make(cfg, batch=3, frames=8, seed=0, dtype=jnp.float32, perturbed=True):
+    """Parameters (fresh containers: a test may edit them), poses and controls; built once per setting."""
+    fresh, moved, x, c = _made(cfg, batch, frames, seed, jnp.dtype(dtype))
+    return jax.tree_util.tree_map(lambda a: a, moved if perturbed else fresh), x, c
 
 
 def test_invertible_and_log_det_matches_jacobian_in_float64():
@@ -117,11 +125,11 @@ def test_bounded_scales_keep_generation_finite_where_the_networks_ask_for_extrem
     c = jnp.zeros((2, 8, SMALL.control_dim))
     outs = {}
     for cfg in (SMALL, legacy):
-        params = fg.init(cfg, jax.random.PRNGKey(0), *make(cfg, batch=2)[1:])
+        params = make(cfg, batch=2, perturbed=False)[0]
         for level in params:
             level["steps"]["net"]["b3"] = level["steps"]["net"]["b3"].at[..., 1::2].set(-50.0)  # raw scale
             level["prior"]["b"] = level["prior"]["b"].at[1::2].set(500.0)  # log-scale
-        outs[cfg.scale_kind] = np.asarray(fg.decode(cfg, params, eps, c))
+        outs[cfg.scale_kind] = np.asarray(jax.jit(lambda p, e, c, cfg=cfg: fg.decode(cfg, p, e, c))(params, eps, c))
     assert not np.isfinite(outs["sigmoid"]).all()
     # Bounded: each prior scales by at most e^3 and each coupling step expands by at most e^2.
     assert np.isfinite(outs["exp"]).all() and np.abs(outs["exp"]).max() < 1e8
