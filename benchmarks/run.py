@@ -171,6 +171,7 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
     import jax
 
     compiled, state, b, t_lower, t_compile = build_train_step(cfg, batch, frames)
+    fpf = counted_train_flops_per_frame(cfg, state, b)  # before the first call donates the state
     state, loss, _ = compiled(state, b)  # warm-up
     jax.block_until_ready(loss)
     ts = []
@@ -181,7 +182,6 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
             jax.block_until_ready(loss)
             ts.append(time.perf_counter() - t)
     s = summary(ts)
-    fpf = counted_train_flops_per_frame(cfg, batch, frames)
     formula = {"train_flops_per_frame_formula": train_flops_per_frame(cfg)} if cfg.network in ("lstm", "gru", "ff") else {}
     return {"batch": batch, "frames": frames, "devices": len(jax.devices()), "lower_s": t_lower, "compile_s": t_compile, **s,
             **usage.per_call(steps),
@@ -189,22 +189,18 @@ def bench_train(cfg, batch: int, frames: int, steps: int) -> dict:
             "achieved_gflops": fpf * batch * frames / s["median_s"] / 1e9}
 
 
-def counted_train_flops_per_frame(cfg, batch: int, frames: int) -> float:
-    """Matrix-product FLOPs of one training step per predicted frame, counted from the step's jaxpr
-    (``flops.py``: any conditioner; the LU weights' products per window included)."""
-    import jax
-    import jax.numpy as jnp
+def counted_train_flops_per_frame(cfg, state, batch: dict) -> float:
+    """Matrix-product FLOPs of one training step per predicted frame, counted from the step's jaxpr on this state
+    and batch (``flops.py``: any conditioner; the LU weights' products per window included)."""
     from flops import matmul_flops
 
     from moglow_jax.runs.config import TrainConfig
     from moglow_jax.training.optim import make_optimizer
     from moglow_jax.training.steps import make_train_step
 
-    poses, controls, params = random_model(cfg, batch, frames)
-    opt = make_optimizer(1e-3, 1000, 1e-4, 5.0, 100.0)
-    state = {"params": params, "opt_state": opt.init(params), "step": jnp.zeros((), jnp.int32), "key": jax.random.PRNGKey(0)}
-    step = make_train_step(TrainConfig(model_type="moglow", model=cfg), opt)
-    return matmul_flops(step, state, {"poses": poses, "controls": controls}) / (batch * frames)
+    step = make_train_step(TrainConfig(model_type="moglow", model=cfg), make_optimizer(1e-3, 1000, 1e-4, 5.0, 100.0))
+    b, n = batch["poses"].shape[:2]
+    return matmul_flops(step, state, batch) / (b * (n - cfg.tau - cfg.lookahead))
 
 
 def bench_sample(cfg, batch: int, frames: int, repeats: int) -> dict:

@@ -91,6 +91,10 @@ def test_featurised_splits_cache_and_windows(data_dir, tmp_path, monkeypatch):
     y = drop.poses(x[:50])
     np.testing.assert_array_equal(y, norm.poses(x[:50])[:, varying])
     np.testing.assert_allclose(drop.unposes(y), x[:50], atol=1e-12)
+    # Jittered in, constants out: unposes puts them back at their value in both modes.
+    jittered = norm.jitter(norm.poses(x[:50]), np.random.default_rng(0))
+    assert np.abs(jittered[:, norm.constant]).min() > 0
+    np.testing.assert_allclose(norm.unposes(jittered), x[:50], atol=1e-12)
     windows = D.WindowSampler.from_clips(aug, drop, window=40, batch_size=8, seed=3).batch(5)["poses"]
     np.testing.assert_array_equal(windows, b1["poses"][..., varying])  # and no jitter anywhere
 

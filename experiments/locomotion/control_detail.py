@@ -15,6 +15,7 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+from report import report
 
 from moglow_jax.data import dataset as D
 from moglow_jax.data.features import controls_from_root, gaussian_smooth, integrate_controls, place_poses
@@ -51,7 +52,6 @@ def main(argv=None) -> int:
             sk = []
             for sample in np.asarray(z, np.float64):
                 poses = norm.unposes(sample)
-                poses[..., norm.constant] = norm.pose_mean[norm.constant]
                 s = M.foot_skating(place_poses(poses.reshape(n, -1, 3), r[m.tau :]), cfg.fps, toes)
                 sk.append((s["skate_fraction"], s["contact_speed_ms"]))
             rows.append({"clip": clip.name, "style": clip.style, "controls": name,
@@ -61,11 +61,7 @@ def main(argv=None) -> int:
             print(json.dumps(rows[-1]))
     kinds = dict.fromkeys(r["controls"] for r in rows)
     mean = {v: float(np.mean([r["skate_fraction"] for r in rows if r["controls"] == v])) for v in kinds}
-    result = {"run": args.run, "rows": rows, "mean_skate_fraction": mean}
-    print(json.dumps(mean))
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
+    report({"run": args.run, "rows": rows, "mean_skate_fraction": mean}, args.out, shown=mean)
     return 0
 
 

@@ -11,12 +11,11 @@ outside at all, and by more than 5 cm).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
+from report import outside, report, training_pose_range
 
-from moglow_jax.data import dataset as D
 from moglow_jax.runs import load_params
 from moglow_jax.synthesis import paths
 from moglow_jax.synthesis.generate import generate_poses
@@ -37,20 +36,15 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     poses = generate_poses(cfg, params, normaliser, controls, 1, args.temperature, 0)[0]  # (F, J, 3)
     seconds = time.perf_counter() - t0
-    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
-    real = np.concatenate([c.features.poses for c in D.load_split("train", args.data, settings)])
-    lo, hi = real.min(0), real.max(0)
+    lo, hi = training_pose_range(cfg, args.data)
     finite = np.isfinite(poses).all(axis=(1, 2))
-    outside = np.maximum(poses - hi, lo - poses).clip(0)
+    excursion = outside(poses, lo, hi)
     result = {"run": args.run, "frames": args.frames, "temperature": args.temperature, "path": args.path,
               "seconds": round(seconds, 1), "nonfinite_frames": int((~finite).sum()),
-              "frames_outside_data_range": int((outside > 0).any(axis=(1, 2)).sum()),
-              "frames_outside_by_5cm": int((outside > 0.05).any(axis=(1, 2)).sum()),
-              "largest_excursion_m": float(np.nanmax(outside)) if finite.any() else float("nan")}
-    print(json.dumps(result, indent=2))
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
+              "frames_outside_data_range": int((excursion > 0).any(axis=(1, 2)).sum()),
+              "frames_outside_by_5cm": int((excursion > 0.05).any(axis=(1, 2)).sum()),
+              "largest_excursion_m": float(np.nanmax(excursion)) if finite.any() else float("nan")}
+    report(result, args.out)
     return 0
 
 

@@ -11,12 +11,12 @@ local joint coordinate of the finite ones (metres, root frame), and how many lea
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from report import outside, report, training_pose_range
 
 from moglow_jax.data import dataset as D
 from moglow_jax.models import registry
@@ -46,26 +46,20 @@ def main(argv=None) -> int:
     x = np.asarray(spec.sample_long(m, params, jax.random.PRNGKey(args.seed), controls, args.temperature))
     seconds = time.perf_counter() - t0
     poses = normaliser.unposes(x.astype(np.float64))
-    poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]  # known constants, as the sampler
     poses = poses.reshape(len(x), m.window, -1, 3)
-    real = np.concatenate([c.features.poses for c in D.load_split("train", args.data, settings)])
-    lo, hi = real.min(0), real.max(0)
+    lo, hi = training_pose_range(cfg, args.data)
     finite = np.isfinite(poses).all(axis=(1, 2, 3))
-    with np.errstate(invalid="ignore"):
-        outside = np.maximum(poses[finite] - hi, lo - poses[finite]).clip(0)
+    excursion = outside(poses[finite], lo, hi)
     result = {"run": args.run, "split": args.split, "windows_of_the_split": len(windows), "samples": args.samples,
               "frames_per_sample": m.window, "temperature": args.temperature, "seconds": round(seconds, 1),
               "nonfinite_samples": int((~finite).sum()),
               "largest_abs_coordinate_m": float(np.abs(poses[finite]).max()) if finite.any() else float("nan"),
-              "samples_outside_data_range": int((outside > 0).any(axis=(1, 2, 3)).sum()),
-              "samples_outside_by_5cm": int((outside > 0.05).any(axis=(1, 2, 3)).sum()),
-              "median_sample_excursion_m": float(np.median(outside.max(axis=(1, 2, 3)))) if finite.any() else float("nan"),
-              "largest_excursion_m": float(outside.max()) if finite.any() else float("nan"),
+              "samples_outside_data_range": int((excursion > 0).any(axis=(1, 2, 3)).sum()),
+              "samples_outside_by_5cm": int((excursion > 0.05).any(axis=(1, 2, 3)).sum()),
+              "median_sample_excursion_m": float(np.median(excursion.max(axis=(1, 2, 3)))) if finite.any() else float("nan"),
+              "largest_excursion_m": float(excursion.max()) if finite.any() else float("nan"),
               "model": m.to_dict() if hasattr(m, "to_dict") else None}
-    print(json.dumps(result, indent=2))
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
+    report(result, args.out)
     return 0
 
 

@@ -191,8 +191,8 @@ class Normaliser:
 
     ``constant``: pose features with no variance in the fitting data. With ``drop_constant`` False they stay in
     the model's input, normalised with :data:`CONSTANT_FEATURE_JITTER_M` and jittered; with it True the model
-    sees only the varying features (:attr:`feature_dim` of them) and :meth:`unposes` puts the constants back at
-    their value.
+    sees only the varying features (:attr:`feature_dim` of them). Either way :meth:`unposes` puts the constants
+    back at their value.
     """
 
     pose_mean: np.ndarray
@@ -241,12 +241,13 @@ class Normaliser:
         return z[..., self.modelled] if self.drop_constant else z
 
     def unposes(self, x):
-        """The model's features ``(..., feature_dim)`` to raw pose vectors ``(..., D)``."""
+        """The model's features ``(..., feature_dim)`` to raw pose vectors ``(..., D)`` (float64), the constant
+        features at their value (in the model's input they are jitter, or absent)."""
+        x, varying = np.asarray(x), ~self.constant
         if not self.drop_constant:
-            return x * self.pose_std + self.pose_mean
-        x, m = np.asarray(x), self.modelled
+            x = x[..., varying]
         full = np.broadcast_to(self.pose_mean, x.shape[:-1] + self.pose_mean.shape).astype(np.result_type(x, np.float64))
-        full[..., m] = x * self.pose_std[m] + self.pose_mean[m]
+        full[..., varying] = x * self.pose_std[varying] + self.pose_mean[varying]
         return full
 
     def controls(self, c):

@@ -71,7 +71,6 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
     result = []
     for out in outs:
         poses = normaliser.unposes(np.asarray(out, np.float64))
-        poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]
         result.append(poses.reshape(samples, poses.shape[1], -1, 3))
     return result
 

@@ -23,6 +23,7 @@ Units: whatever the data pipeline gives (normalised features); see :mod:`moglow_
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -192,12 +193,17 @@ def _stream_state(cfg: MoGlowConfig, history: windows.History) -> StreamState:
     return StreamState(stack(h), stack(c), *history)
 
 
+@functools.cache
+def _fresh_state_shape(network: str, layers: int, hidden: int) -> tuple[int, ...]:
+    """The recurrent state's shape for batch 1, traced once per configuration (the check runs on every frame)."""
+    return jax.eval_shape(lambda: recurrent.zero_state(network, layers, 1, hidden))[0].shape
+
+
 def _check_state(cfg: MoGlowConfig, state) -> None:
     """A rollout state made for this configuration (from :func:`initial_state` or a previous step)."""
     if not isinstance(state, StreamState):
         raise ValueError(f"MoGlow: state must be a StreamState (moglow.initial_state), got {type(state).__name__}")
-    # The shape of a fresh state, without allocating one (this runs on every streamed frame).
-    want = jax.eval_shape(lambda: recurrent.zero_state(cfg.network, cfg.num_layers, 1, cfg.hidden))[0].shape
+    want = _fresh_state_shape(cfg.network, cfg.num_layers, cfg.hidden)
     b = state.poses.shape[0] if state.poses.ndim == 3 else None
     if (state.poses.ndim != 3 or state.poses.shape[1:] != (cfg.tau, cfg.pose_dim)
             or state.h.shape != (cfg.flow_steps, want[0], b, want[2])):

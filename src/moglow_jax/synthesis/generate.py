@@ -48,7 +48,6 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
         z = np.asarray(rollout(params, key, jnp.asarray(c), x0, g))
         x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
     poses = normaliser.unposes(x.astype(np.float64))
-    poses[..., normaliser.constant] = normaliser.pose_mean[normaliser.constant]  # known constants, not jitter
     return poses.reshape(num_samples, f, -1, 3)
 
 
