@@ -258,7 +258,7 @@ def conditioner_timers(cfg, jax_params, model, batch: int, frames: int, only: st
     import numpy as np
     import torch
 
-    from moglow_jax.models import recurrent
+    from moglow_jax.flows import recurrent
 
     net = _index(jax_params["net"], 0)
     x = jax.random.normal(jax.random.PRNGKey(7), (frames, batch, cfg.split + cfg.cond_dim))

@@ -29,7 +29,7 @@ def _with_output(cfg, output, key):
 def _outputs(cfg, params, poses, controls):
     """The network's per-frame outputs, recomputed here from the documented inputs (cond_t)."""
     x, cond = windows.training_conditioning(cfg, poses, controls, jnp.zeros((poses.shape[0], 0)))
-    return x, baselines._outputs(cfg, params, cond)
+    return x, baselines.network(cfg).run_sequence(params, cond)
 
 
 def test_gaussian_loss_is_the_diagonal_gaussian_nll():

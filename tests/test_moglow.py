@@ -172,7 +172,7 @@ def test_gradients_finite_and_dropout_changes_only_past_poses():
     )
     assert np.isfinite(float(loss))
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
-    assert float(jnp.max(jnp.abs(grads["net"][0]["w_ih"]))) > 0
+    assert float(jnp.max(jnp.abs(grads["coupling"]["conditioner"]["net"][0]["w_ih"]))) > 0
     # Dropout zeroes whole past-pose slots and never touches controls.
     g0 = jnp.zeros((2, 0))
     keep = jnp.zeros((2, 12 - cfg.tau, cfg.tau))
@@ -268,16 +268,18 @@ def test_fused_backward_off_gives_forward_mode_and_the_same_gradient(x64):
     for a, b in zip(jax.tree_util.tree_leaves(g_fused), jax.tree_util.tree_leaves(g_plain)):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
     # Forward mode through the plain path: d NLL / d (output bias of step 0) by jacfwd equals reverse mode.
-    def by_bias(b):
-        p = jax.tree_util.tree_map(lambda a: a, params)
-        p["out"]["b"] = p["out"]["b"].at[0].set(b)
-        return mg.nll(plain, p, poses, controls)
+    out = lambda tree: tree["coupling"]["conditioner"]["out"]
 
-    b0 = params["out"]["b"][0]
-    np.testing.assert_allclose(jax.jacfwd(by_bias)(b0), g_plain["out"]["b"][0], rtol=1e-9, atol=1e-12)
+    def with_bias(b):
+        p = jax.tree_util.tree_map(lambda a: a, params)
+        out(p)["b"] = out(p)["b"].at[0].set(b)
+        return p
+
+    b0 = out(params)["b"][0]
+    np.testing.assert_allclose(jax.jacfwd(lambda b: mg.nll(plain, with_bias(b), poses, controls))(b0),
+                               out(g_plain)["b"][0], rtol=1e-9, atol=1e-12)
     with pytest.raises(TypeError):  # the hand-written backward pass has no forward-mode rule
-        jax.jacfwd(lambda b: mg.nll(cfg, {**params, "out": {**params["out"], "b": params["out"]["b"].at[0].set(b)}},
-                                    poses, controls))(b0)
+        jax.jacfwd(lambda b: mg.nll(cfg, with_bias(b), poses, controls))(b0)
 
 
 def test_compiled_sampler_equals_sample_in_float64(x64):

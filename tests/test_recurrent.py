@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from moglow_jax.models import moglow as mg
-from moglow_jax.models import recurrent
+from moglow_jax.flows import recurrent
 
 from .conftest import x64_context
 from .helpers import perturb

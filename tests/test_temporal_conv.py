@@ -12,7 +12,7 @@ import pytest
 
 from moglow_jax.flows import FROZEN_KEYS
 from moglow_jax.models import moglow as mg
-from moglow_jax.models import temporal_conv as tc
+from moglow_jax.flows import temporal_conv as tc
 
 from .conftest import x64_context
 from .helpers import perturb
@@ -40,7 +40,7 @@ def test_parallel_training_pass_equals_streaming_in_float64(cfg):
         params, poses, controls = make64(cfg)
         scanned = mg.frame_log_likelihood(cfg, params, poses, controls)
         state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau])
-        assert state.h.shape == (cfg.flow_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
+        assert state.conditioner["coupling"][0].shape == (cfg.flow_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
         streamed = []
         for t in range(cfg.tau, FRAMES):
             lp, _, state = mg.log_prob_step(cfg, params, state, poses[:, t], controls[:, t])

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from . import sequence
 from .base import Array, Bijector, Params, check_input, check_params_dtype
 
 
@@ -22,19 +23,29 @@ class Chain:
     * ``init`` initialises the members in the normalising order, feeding each the previous member's
       output, so data-dependent layers see the data they will normalise.
 
-    ``params`` is a tuple with one entry per member.
+    ``params`` is a tuple with one entry per member, or a dict keyed by ``names`` when given
+    (``Chain([ActNorm(d), LULinear(d), coupling], names=("actnorm", "linear", "coupling"))``).
+
+    Over sequences (:mod:`.sequence`) the chain is a sequence bijector: its state holds one entry per member
+    (a tuple, or a dict keyed by ``names``; ``()`` for a stateless member).
     """
 
     bijectors: tuple
+    names: tuple | None = None
 
-    def __init__(self, bijectors: Sequence[Bijector]):
+    def __init__(self, bijectors: Sequence[Bijector], names: Sequence[str] | None = None):
         bijectors = tuple(bijectors)
         if not bijectors:
             raise ValueError("Chain: needs at least one bijector")
         dims = {b.dim for b in bijectors}
         if len(dims) != 1:
             raise ValueError(f"Chain: all members must have the same dim, got {[b.dim for b in bijectors]}")
+        if names is not None:
+            names = tuple(names)
+            if len(names) != len(bijectors) or len(set(names)) != len(names):
+                raise ValueError(f"Chain: names must be {len(bijectors)} distinct strings, one per member, got {names}")
         object.__setattr__(self, "bijectors", bijectors)
+        object.__setattr__(self, "names", names)
 
     @property
     def dim(self) -> int:
@@ -47,31 +58,60 @@ class Chain:
             p = b.init(k, x, context)
             x, _ = b.inverse(p, x, context)
             params.append(p)
-        return tuple(params)
+        return self._pack(params)
 
-    def _check_params(self, where: str, params) -> None:
+    def _pack(self, entries):
+        return tuple(entries) if self.names is None else dict(zip(self.names, entries))
+
+    def _entries(self, where: str, params, what: str = "parameter") -> list:
+        """The members' entries of ``params`` (or of a state), in the normalising order."""
+        if self.names is not None:
+            if not isinstance(params, dict) or set(params) != set(self.names):
+                got = sorted(params) if isinstance(params, dict) else type(params).__name__
+                raise ValueError(f"Chain.{where}: expected a dict of {what} entries keyed {list(self.names)}, got {got}")
+            return [params[n] for n in self.names]
         if not isinstance(params, (tuple, list)) or len(params) != len(self.bijectors):
             got = len(params) if isinstance(params, (tuple, list)) else type(params).__name__
-            raise ValueError(f"Chain.{where}: expected a tuple of {len(self.bijectors)} parameter entries (one per "
+            raise ValueError(f"Chain.{where}: expected a tuple of {len(self.bijectors)} {what} entries (one per "
                              f"member), got {got}")
+        return list(params)
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("Chain.inverse", x, self.dim)
-        self._check_params("inverse", params)
         total = jnp.zeros(x.shape[:-1], x.dtype)
-        for b, p in zip(self.bijectors, params):
+        for b, p in zip(self.bijectors, self._entries("inverse", params)):
             x, ld = b.inverse(p, x, context)
             total = total + ld
         return x, total
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("Chain.forward", z, self.dim)
-        self._check_params("forward", params)
         total = jnp.zeros(z.shape[:-1], z.dtype)
-        for b, p in zip(reversed(self.bijectors), reversed(params)):
+        for b, p in zip(reversed(self.bijectors), reversed(self._entries("forward", params))):
             z, ld = b.forward(p, z, context)
             total = total + ld
         return z, total
+
+    def init_state(self, params: Params | None, batch_shape: tuple[int, ...], dtype=jnp.float32):
+        entries = [None] * len(self.bijectors) if params is None else self._entries("init_state", params)
+        members = zip(self.bijectors, entries)
+        return self._pack([sequence.init_state(b, p, batch_shape, dtype) for b, p in members])
+
+    def _step(self, where: str, one_frame, params: Params, state, x: Array, context, reverse: bool):
+        x = check_input(f"Chain.{where}", x, self.dim)
+        members = list(zip(self.bijectors, self._entries(where, params), self._entries(where, state, "state")))
+        total, new_state = jnp.zeros(x.shape[:-1], x.dtype), [None] * len(members)
+        for i in (range(len(members) - 1, -1, -1) if reverse else range(len(members))):
+            b, p, s = members[i]
+            x, ld, new_state[i] = one_frame(b, p, s, x, context)
+            total = total + ld
+        return x, total, self._pack(new_state)
+
+    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
+        return self._step("inverse_step", sequence.inverse_step, params, state, x, context, reverse=False)
+
+    def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
+        return self._step("forward_step", sequence.forward_step, params, state, z, context, reverse=True)
 
 
 @dataclass(frozen=True)
@@ -97,6 +137,15 @@ class Invert:
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         return self.bijector.forward(params, x, context)
 
+    def init_state(self, params: Params, batch_shape: tuple[int, ...], dtype=jnp.float32):
+        return sequence.init_state(self.bijector, params, batch_shape, dtype)
+
+    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
+        return sequence.forward_step(self.bijector, params, state, x, context)
+
+    def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
+        return sequence.inverse_step(self.bijector, params, state, z, context)
+
 
 @dataclass(frozen=True)
 class Stack:
@@ -106,6 +155,9 @@ class Stack:
     copy 0 first, ``forward`` runs copy ``num_steps - 1`` first. With ``unroll=False`` (default) the
     steps run under ``lax.scan``, so tracing and compiling cost the same for any ``num_steps``;
     ``unroll=True`` is a Python loop over the same parameters, kept as the reference for tests.
+
+    Over sequences (:mod:`.sequence`) the stack is a sequence bijector: its state is every copy's state stacked on
+    a leading ``num_steps`` axis, and the one-frame passes scan over the copies.
     """
 
     step: Bijector
@@ -164,3 +216,29 @@ class Stack:
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("Stack.forward", z, self.dim)
         return self._loop(self.step.forward, params, z, context, reverse=True)
+
+    def init_state(self, params: Params | None, batch_shape: tuple[int, ...], dtype=jnp.float32):
+        """Every copy's initial state, stacked on a leading ``num_steps`` axis (``params=None``: a state that does
+        not depend on the parameters, as every built-in one, broadcast over the copies)."""
+        if params is None:
+            one = sequence.init_state(self.step, None, batch_shape, dtype)
+            return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (self.num_steps,) + a.shape), one)
+        return jax.vmap(lambda p: sequence.init_state(self.step, p, batch_shape, dtype))(params)
+
+    def _step_loop(self, where: str, one_frame, params: Params, state, x: Array, context, reverse: bool):
+        x = check_input(f"Stack.{where}", x, self.dim)
+        self._check_params(where, params, x)
+
+        def body(carry, xs):
+            x, total = carry
+            x, ld, s = one_frame(self.step, *xs, x, context)
+            return (x, total + ld), s
+
+        (x, total), state = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), (params, state), reverse=reverse)
+        return x, total, state
+
+    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
+        return self._step_loop("inverse_step", sequence.inverse_step, params, state, x, context, reverse=False)
+
+    def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
+        return self._step_loop("forward_step", sequence.forward_step, params, state, z, context, reverse=True)

@@ -1,4 +1,4 @@
-"""Affine coupling (RealNVP/Glow) with a pluggable Flax conditioner."""
+"""Affine coupling (RealNVP/Glow) with a pluggable conditioner: a per-frame Flax network or a sequence conditioner."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from .base import Array, Params, check_context, check_input
+from .sequence_conditioners import is_sequence_conditioner
 
 ScaleKind = Literal["sigmoid", "exp", "additive"]
 
@@ -64,12 +65,18 @@ class AffineCoupling:
     Normalising: ``z_b = (x_b + shift) * scale``, ``log_det = sum(log scale)``.
     Generative: ``x_b = z_b / scale - shift``, ``log_det = -sum(log scale)``.
 
-    ``scale`` is chosen by ``scale_kind`` (see :func:`coupling_scale`). ``conditioner`` is a Flax module
-    with output size :attr:`conditioner_out_dim` and a zero-initialised last layer.
+    ``scale`` is chosen by ``scale_kind`` (see :func:`coupling_scale`). The conditioner's output size is
+    :attr:`conditioner_out_dim` and a fresh conditioner outputs zeros (a zero-initialised last layer). It is either
+
+    * a per-frame network, a Flax module ``apply(variables, inputs, context)`` such as :class:`MLP`: the layer is
+      stateless, and over a sequence each frame is its own batch element; or
+    * a sequence conditioner (:mod:`.sequence_conditioners`: LSTM, GRU, temporal convolution, or your own):
+      ``forward`` and ``inverse`` then take sequences ``batch + (T, dim)`` with contexts ``batch + (T, context_dim)``
+      and the layer carries the conditioner's state for the one-frame passes (:mod:`.sequence`).
     """
 
     dim: int
-    conditioner: Any  # a Flax module: apply(variables, inputs, context)
+    conditioner: Any
     context_dim: int = 0
     scale_kind: ScaleKind = "sigmoid"
     clamp: float = 2.0
@@ -101,13 +108,17 @@ class AffineCoupling:
     def conditioner_out_dim(self) -> int:
         return (self.dim - self.split) * (1 if self.scale_kind == "additive" else 2)
 
+    @property
+    def sequential(self) -> bool:
+        """True when the conditioner is a sequence conditioner (it reads the whole sequence, or carries a state)."""
+        return is_sequence_conditioner(self.conditioner)
+
     def _check(self, where: str, x: Array, context) -> tuple[Array, Array | None]:
         x = check_input(f"AffineCoupling.{where}", x, self.dim)
         context = check_context(f"AffineCoupling.{where}", context, self.context_dim, x.shape[:-1])
         return x, context
 
-    def _conditioner_output(self, params: Params, x_a: Array, context: Array | None) -> Array:
-        h = self.conditioner.apply(params["conditioner"], x_a, context)
+    def _checked(self, h: Array, x_a: Array) -> Array:
         expected = x_a.shape[:-1] + (self.conditioner_out_dim,)
         if h.shape != expected:
             raise ValueError(
@@ -116,22 +127,52 @@ class AffineCoupling:
             )
         return h
 
+    def _conditioner_output(self, params: Params, x_a: Array, context: Array | None) -> Array:
+        if self.sequential:
+            return self._checked(self.conditioner.run_sequence(params["conditioner"], x_a, context), x_a)
+        return self._checked(self.conditioner.apply(params["conditioner"], x_a, context), x_a)
+
     def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
         x, context = self._check("init", x, context)
+        if self.sequential:
+            return {"conditioner": self.conditioner.init(key, self.split, self.context_dim, self.conditioner_out_dim,
+                                                         x.dtype)}
         variables = self.conditioner.init(key, x[..., : self.split], context)
         # Flax initialises float32 whatever the data; the parameters follow the data's dtype instead.
         return {"conditioner": jax.tree_util.tree_map(lambda a: a.astype(x.dtype), variables)}
 
-    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
-        x, context = self._check("inverse", x, context)
+    def _couple(self, where: str, x: Array, context, output, generate: bool):
+        """``x_b`` mapped given ``h, extra = output(x_a, context)``; returns ``(y, log_det, extra)``."""
+        x, context = self._check(where, x, context)
         x_a, x_b = x[..., : self.split], x[..., self.split :]
-        h = self._conditioner_output(params, x_a, context)
-        z_b, log_det = affine_normalise(x_b, h, self.scale_kind, self.clamp)
-        return jnp.concatenate([x_a, z_b], axis=-1), log_det
+        h, extra = output(x_a, context)
+        y_b, log_det = (affine_generate if generate else affine_normalise)(x_b, h, self.scale_kind, self.clamp)
+        return jnp.concatenate([x_a, y_b], axis=-1), log_det, extra
+
+    def _whole(self, params: Params):
+        return lambda x_a, context: (self._conditioner_output(params, x_a, context), None)
+
+    def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
+        return self._couple("inverse", x, context, self._whole(params), generate=False)[:2]
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
-        z, context = self._check("forward", z, context)
-        z_a, z_b = z[..., : self.split], z[..., self.split :]
-        h = self._conditioner_output(params, z_a, context)
-        x_b, log_det = affine_generate(z_b, h, self.scale_kind, self.clamp)
-        return jnp.concatenate([z_a, x_b], axis=-1), log_det
+        return self._couple("forward", z, context, self._whole(params), generate=True)[:2]
+
+    # One-frame passes (the sequence contract, :mod:`.sequence`).
+
+    def init_state(self, params: Params, batch_shape: tuple[int, ...], dtype=jnp.float32):
+        return self.conditioner.zero_state(tuple(batch_shape), dtype) if self.sequential else ()
+
+    def _one_frame(self, params: Params, state):
+        def output(x_a, context):
+            if not self.sequential:
+                return self._conditioner_output(params, x_a, context), state
+            h, new_state = self.conditioner.step(params["conditioner"], state, x_a, context)
+            return self._checked(h, x_a), new_state
+        return output
+
+    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
+        return self._couple("inverse_step", x, context, self._one_frame(params, state), generate=False)
+
+    def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
+        return self._couple("forward_step", z, context, self._one_frame(params, state), generate=True)

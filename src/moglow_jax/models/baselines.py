@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import recurrent, windows
+from ..flows.sequence_conditioners import LSTM
+from . import windows
 
 
 @dataclass(frozen=True)
@@ -39,24 +40,21 @@ class BaselineConfig:
         return asdict(self)
 
 
+def network(cfg: BaselineConfig) -> LSTM:
+    """The LSTM, with a zero-initialised output layer, that maps ``cond_t`` to the output of frame ``t``."""
+    return LSTM(cfg.hidden, cfg.num_layers, cfg.two_biases)
+
+
 def init(cfg: BaselineConfig, key, poses=None, controls=None, dtype=jnp.float32):
     k1, _ = jax.random.split(key)
-    out_dim = cfg.pose_dim * (2 if cfg.output == "gauss" else 1)
-    return {"net": recurrent.init_network(k1, "lstm", cfg.cond_dim, cfg.hidden, cfg.num_layers, cfg.two_biases, dtype),
-            "out": {"w": jnp.zeros((cfg.hidden, out_dim), dtype), "b": jnp.zeros((out_dim,), dtype)}}
-
-
-def _outputs(cfg, params, cond):
-    net = params["net"]
-    h = recurrent.run_sequence("lstm", net, cond @ net[0]["w_ih"] + net[0]["b_ih"])
-    return h @ params["out"]["w"] + params["out"]["b"]
+    return network(cfg).init(k1, cfg.cond_dim, 0, cfg.pose_dim * (2 if cfg.output == "gauss" else 1), dtype)
 
 
 def loss(cfg: BaselineConfig, params, poses, controls, global_cond=None, pose_keep=None):
     """Training objective: MSE per dimension (``mse``) or Gaussian NLL in nats per dimension (``gauss``)."""
     poses, controls, g = windows.check_window(cfg, poses, controls, global_cond, model=_NAME)
     x, cond = windows.training_conditioning(cfg, poses, controls, g, pose_keep)
-    out = _outputs(cfg, params, cond)
+    out = network(cfg).run_sequence(params, cond)
     if cfg.output == "mse":
         return jnp.mean((out - x) ** 2)
     mu, log_sigma = out[..., 0::2], out[..., 1::2]
@@ -67,22 +65,21 @@ def sample(cfg: BaselineConfig, params, key, controls, initial_poses, temperatur
     """Autoregressive rollout (one ``lax.scan``); ``mse`` ignores the key and temperature."""
     num_frames = num_frames or controls.shape[1] - cfg.tau - cfg.lookahead
     history, future = windows.rollout_inputs(cfg, controls, initial_poses, num_frames, global_cond, model=_NAME)
-    net = params["net"]
+    lstm = network(cfg)
 
     def body(carry, xs):
-        history, h, c = carry
+        history, state = carry
         control, k = xs
         cond, ctrl = windows.frame_cond(history, control)
-        top, (h, c) = recurrent.run_step("lstm", net, cond @ net[0]["w_ih"] + net[0]["b_ih"], (h, c))
-        out = top @ params["out"]["w"] + params["out"]["b"]
+        out, state = lstm.step(params, state, cond)
         if cfg.output == "mse":
             pose = out
         else:
             pose = out[..., 0::2] + temperature * jnp.exp(out[..., 1::2]) * jax.random.normal(k, out[..., 0::2].shape)
-        return (windows.advance(history, pose, ctrl), h, c), pose
+        return (windows.advance(history, pose, ctrl), state), pose
 
-    h0, c0 = recurrent.zero_state("lstm", cfg.num_layers, history.poses.shape[0], cfg.hidden, history.poses.dtype)
-    _, poses = lax.scan(body, (history, h0, c0), (future, jax.random.split(key, num_frames)))
+    state = lstm.zero_state(history.poses.shape[:1], history.poses.dtype)
+    _, poses = lax.scan(body, (history, state), (future, jax.random.split(key, num_frames)))
     return jnp.swapaxes(poses, 0, 1)
 
 

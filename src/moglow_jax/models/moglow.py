@@ -4,19 +4,25 @@ Model, for frames ``t`` of a sequence of poses ``x_t`` (dim ``D``) and controls 
 
     p(x | c) = prod_t p(x_t | x_{t-tau:t-1}, c_{t-tau:t+lambda}, h_t)
 
-Each frame has its own Glow flow of ``K`` steps (actnorm, LU linear, affine coupling) over
-``x_t``, with a standard normal prior. The conditioning vector ``cond_t`` of frame ``t`` is built by
-:mod:`.windows` (past poses, control window, optional global vector). The coupling network of step ``k`` reads
-``concat(z_lo, cond_t)`` (``z_lo``: the ``D // 2`` pass-through channels) through its own recurrent
-network (2-layer LSTM by default; :mod:`.recurrent`, :mod:`.temporal_conv`) whose state carries across time,
-then a zero-initialised linear layer giving shift (even outputs) and raw scale (odd outputs).
+Each frame has its own Glow flow of ``K`` steps over ``x_t``, with a standard normal prior: :func:`flow` builds it
+from :mod:`moglow_jax.flows`, ``Stack(Chain([ActNorm, LULinear, AffineCoupling]), K)``, a sequence bijector
+(:mod:`moglow_jax.flows.sequence`). The conditioning vector ``cond_t`` of frame ``t`` is built by :mod:`.windows`
+(past poses, control window, optional global vector) and is the flow's context. The coupling of step ``k`` reads
+``concat(z_lo, cond_t)`` (``z_lo``: the ``D // 2`` pass-through channels) through its own sequence conditioner
+(a 2-layer LSTM by default; :mod:`moglow_jax.flows.sequence_conditioners`) whose state carries across time,
+then a zero-initialised linear layer giving shift (even outputs) and raw scale (odd outputs). This module
+assembles windows, initialisation, the likelihood and the samplers around that flow; every function takes
+``flow=`` to run another one (your own coupling or conditioner: ``flow(cfg, coupling=...)``).
 
 Windows: ``poses`` and ``controls`` of ``N`` frames predict frames ``tau .. N - 1 - lambda``
 (``T = N - tau - lambda`` frames); recurrent states start at zero at the first predicted frame.
 
+The flow sees sequences time-major, ``(T, batch, D)`` (its recurrences loop over the leading axis, with no
+transposes); a custom flow's sequence conditioners are built with ``time_major=True``.
+
 Speed variants live beside the plain maths, switchable and pinned equal by tests: the wavefront training
-schedule (:mod:`.moglow_wavefront`, ``schedule``), the LSTM's hand-written backward pass (``fused_backward``) and
-the generation plan (:mod:`.moglow_generation`, ``plan`` of :func:`generate_from_latent`).
+schedule (:class:`moglow_jax.flows.Wavefront`, ``schedule``), the LSTM's hand-written backward pass
+(``fused_backward``) and the generation plan (:mod:`.moglow_generation`, ``plan`` of :func:`generate_from_latent`).
 
 Units: whatever the data pipeline gives (normalised features); see :mod:`moglow_jax.data`.
 """
@@ -31,65 +37,103 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from ..flows import sequence_conditioners
 from ..flows.actnorm import ActNorm
 from ..flows.base import standard_normal_log_prob
-from ..flows.coupling import affine_generate, affine_normalise
+from ..flows.compose import Chain, Stack
+from ..flows.coupling import AffineCoupling
 from ..flows.linear import LULinear
-from . import moglow_generation, moglow_wavefront, recurrent, windows
+from ..flows.wavefront import Wavefront
+from . import moglow_generation, windows
 from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
 from .windows import conditioning, dropout_mask
 
 __all__ = [
-    "MoGlowConfig", "PRESETS", "StreamState", "generation_plan", "conditioning", "count_parameters", "dropout_mask", "encode",
-    "frame_log_likelihood", "generate_from_latent", "init", "initial_state", "log_prob_step", "make_sampler",
-    "nll", "preset", "sample", "sample_from_latents", "step",
+    "MoGlowConfig", "PRESETS", "StreamState", "generation_plan", "conditioning", "count_parameters", "dropout_mask",
+    "encode", "flow", "frame_log_likelihood", "generate_from_latent", "init", "initial_state", "log_prob_step",
+    "make_sampler", "nll", "preset", "sample", "sample_from_latents", "step", "upgrade_params",
 ]
 
 Array = jax.Array
+
+#: The names of a flow step's members, in the normalising order (the keys of its parameters and state).
+STEP_NAMES = ("actnorm", "linear", "coupling")
 
 
 # ----------------------------------------------------------------------------------------- building
 
 
-def first_projection(cfg: MoGlowConfig, net, z_a: Array, cond: Array, cond_is_data: bool = False) -> Array:
-    """Layer-0 input projection ``concat(z_a, cond) @ w_ih + b_ih`` without building the concatenation.
+def flow(cfg: MoGlowConfig, coupling=None, context_is_data: bool = False):
+    """The per-frame flow: ``K`` steps of ``Chain([ActNorm, LULinear, coupling])`` (names :data:`STEP_NAMES`),
+    scanned over the steps, with the wavefront schedule when ``cfg.schedule`` asks for it.
 
-    With ``fused_backward`` (LSTM) the products take :func:`recurrent.project`'s reverse-mode rule, and with
-    ``cond_is_data`` (training stops ``cond``'s gradient: controls and past poses are data)
-    :func:`recurrent.project_data` forms only its weight gradient, never ``g @ w_c^T``. Otherwise plain products."""
-    w = net[0]["w_ih"]
-    if cfg.network != "lstm" or not cfg.fused_backward:
-        return z_a @ w[: cfg.split] + cond @ w[cfg.split :] + net[0]["b_ih"]
-    cond_projection = recurrent.project_data if cond_is_data else recurrent.project
-    return recurrent.project(z_a, w[: cfg.split]) + cond_projection(cond, w[cfg.split :]) + net[0]["b_ih"]
+    ``coupling``: None for an affine coupling with ``cfg``'s conditioner (``network``, ``hidden``,
+    ``num_layers``, ...), or any bijector of dim ``pose_dim`` taking the ``cond_dim`` context (for instance
+    ``AffineCoupling(D, MLP(...), cfg.cond_dim, scale_kind="additive")``). ``context_is_data``: the context takes no
+    gradient (training: controls and past poses are data; see :mod:`moglow_jax.flows.sequence_conditioners`).
+    """
+    if coupling is None:
+        network = sequence_conditioners.network(
+            cfg.network, cfg.hidden, cfg.num_layers, two_biases=cfg.two_biases, fused_backward=cfg.fused_backward,
+            time_major=True, context_is_data=context_is_data)
+        coupling = AffineCoupling(cfg.pose_dim, network, cfg.cond_dim, cfg.scale_kind)
+    stack = Stack(Chain([ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim), coupling], names=STEP_NAMES), cfg.flow_steps)
+    return Wavefront(stack, time_major=True, remat=cfg.remat) if cfg.schedule == "wavefront" else stack
 
 
-def init(cfg: MoGlowConfig, key: Array, poses: Array, controls: Array, global_cond=None, dtype=jnp.float32):
+def _members(bijector):
+    """Every bijector inside ``bijector`` (itself included)."""
+    yield bijector
+    for child in (getattr(bijector, "bijectors", ()) or ()):
+        yield from _members(child)
+    for name in ("step", "stack", "bijector"):
+        if hasattr(bijector, name):
+            yield from _members(getattr(bijector, name))
+
+
+def check_flow(cfg: MoGlowConfig, f) -> None:
+    """A flow for this configuration: its dim is ``pose_dim``, and every sequence conditioner reads time-major."""
+    if getattr(f, "dim", None) != cfg.pose_dim:
+        raise ValueError(f"MoGlow: the flow must have dim pose_dim={cfg.pose_dim}, got {getattr(f, 'dim', None)}")
+    for member in _members(f):
+        conditioner = getattr(member, "conditioner", None)
+        if sequence_conditioners.is_sequence_conditioner(conditioner) and not getattr(conditioner, "time_major", False):
+            raise ValueError(f"MoGlow: the flow's sequences are time-major, (T, batch, D): build its sequence "
+                             f"conditioner {type(conditioner).__name__} with time_major=True")
+
+
+def _flow(cfg: MoGlowConfig, f, context_is_data: bool = False):
+    if f is None:
+        return flow(cfg, context_is_data=context_is_data)
+    check_flow(cfg, f)
+    return f
+
+
+def _time_major(a: Array) -> Array:
+    return jnp.swapaxes(a, 0, 1)
+
+
+def init(cfg: MoGlowConfig, key: Array, poses: Array, controls: Array, global_cond=None, dtype=jnp.float32, *,
+         flow=None):
     """Parameters, with every actnorm initialised from the predicted frames of this batch of windows.
 
     Fresh couplings output zero (identity shift, constant scale), so the data flows through the steps
-    in the normalising order at init.
+    in the normalising order at init (:meth:`moglow_jax.flows.Chain.init`).
     """
     poses, controls, global_cond = windows.check_window(cfg, poses, controls, global_cond)
     x = poses[:, cfg.tau : poses.shape[1] - cfg.lookahead].astype(dtype)
-    actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
-    in_dim = cfg.split + cfg.cond_dim
+    cond = conditioning(cfg, poses, controls, global_cond).astype(dtype)
+    return _flow(cfg, flow).init(key, _time_major(x), _time_major(cond))
 
-    def body(x, k):
-        k_lin, k_net = jax.random.split(k)
-        an = actnorm.init(None, x)
-        x, _ = actnorm.inverse(an, x)
-        lu = linear.init(k_lin, x)
-        x, _ = linear.inverse(lu, x)
-        net = recurrent.init_network(k_net, cfg.network, in_dim, cfg.hidden, cfg.num_layers, cfg.two_biases, dtype)
-        out = {"w": jnp.zeros((cfg.hidden, cfg.out_dim), dtype), "b": jnp.zeros((cfg.out_dim,), dtype)}
-        # The zero output layer makes the coupling a fixed per-channel scale: apply it so later actnorms see it.
-        h = jnp.zeros(x.shape[:-1] + (cfg.out_dim,), dtype)
-        x_b, _ = affine_normalise(x[..., cfg.split :], h, cfg.scale_kind)
-        x = jnp.concatenate([x[..., : cfg.split], x_b], axis=-1)
-        return x, {"actnorm": an, "linear": lu, "net": net, "out": out}
 
-    _, params = lax.scan(body, x, jax.random.split(key, cfg.flow_steps))
+def upgrade_params(params):
+    """Parameters saved before the flow was composed from :mod:`moglow_jax.flows` (one dict per step with
+    ``actnorm``, ``linear``, ``net`` and ``out``), in the current layout (``actnorm``, ``linear`` and ``coupling``
+    holding ``{"conditioner": {"net", "out"}}``); current parameters are returned unchanged. The same numbers:
+    only the nesting differs."""
+    if isinstance(params, dict) and set(params) == {"actnorm", "linear", "net", "out"}:
+        return {"actnorm": params["actnorm"], "linear": params["linear"],
+                "coupling": {"conditioner": {"net": params["net"], "out": params["out"]}}}
     return params
 
 
@@ -112,37 +156,16 @@ def count_parameters(params) -> int:
 # ---------------------------------------------------------------------------------------- likelihood
 
 
-def normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_data: bool = False):
-    """``(z, log_det)``, each ``(batch, T, .)``, of the predicted frames ``x`` given ``cond``, by ``cfg.schedule``.
-    ``cond_is_data``: the caller has stopped ``cond``'s gradient (see :func:`first_projection`)."""
-    if cfg.schedule == "wavefront" and cfg.network in ("lstm", "gru"):
-        return moglow_wavefront.normalise_window(cfg, params, x, cond)
-    return normalise_window_sequential(cfg, params, x, cond, cond_is_data)
+def normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_data: bool = False, flow=None):
+    """``(z, log_det)``, each ``(batch, T, .)``, of the predicted frames ``x`` given ``cond``: the flow's
+    whole-sequence normalising pass. ``cond_is_data``: the caller has stopped ``cond``'s gradient (training)."""
+    f = _flow(cfg, flow, context_is_data=cond_is_data)
+    z, log_det = f.inverse(params, _time_major(x), _time_major(cond))
+    return _time_major(z), _time_major(log_det)
 
 
-def normalise_window_sequential(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_data: bool = False):
-    """All frames of a window through the K steps (scan over steps; each recurrence scans over time).
-
-    The K steps work time-major, ``(T, batch, .)`` (every op but the recurrences is per frame), so the
-    recurrences need no transposes; only the inputs and outputs are transposed, once."""
-    actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
-    x, cond = jnp.swapaxes(x, 0, 1), jnp.swapaxes(cond, 0, 1)
-
-    def body(carry, p):
-        x, log_det = carry
-        x, ld1 = actnorm.inverse(p["actnorm"], x)
-        x, ld2 = linear.inverse(p["linear"], x)
-        z_a, x_b = x[..., : cfg.split], x[..., cfg.split :]
-        h = recurrent.run_sequence(cfg.network, p["net"], first_projection(cfg, p["net"], z_a, cond, cond_is_data),
-                                   fused_backward=cfg.fused_backward, time_major=True)
-        z_b, ld3 = affine_normalise(x_b, h @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
-        return (jnp.concatenate([z_a, z_b], axis=-1), log_det + ld1 + ld2 + ld3), None
-
-    (z, log_det), _ = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), params)
-    return jnp.swapaxes(z, 0, 1), jnp.swapaxes(log_det, 0, 1)
-
-
-def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None):
+def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None,
+                         pose_keep=None, flow=None):
     """``log p(x_t | ...)`` in nats for every predicted frame, ``(batch, T)``.
 
     Training mode: ``dropout_key`` (each past-pose slot of each frame zeroed with probability
@@ -154,13 +177,15 @@ def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond
     if keep is None and dropout_key is not None and cfg.dropout > 0 and cfg.tau > 0:
         keep = dropout_mask(cfg, dropout_key, poses.shape[0], poses.shape[1])
     x, cond = windows.training_conditioning(cfg, poses, controls, global_cond, keep)
-    z, log_det = normalise_window(cfg, params, x, cond, cond_is_data=True)
+    z, log_det = normalise_window(cfg, params, x, cond, cond_is_data=True, flow=flow)
     return standard_normal_log_prob(z) + log_det
 
 
-def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None) -> Array:
+def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None,
+        flow=None) -> Array:
     """Mean negative log-likelihood in nats per dimension (the training loss)."""
-    ll = frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key, pose_keep=pose_keep)
+    ll = frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key, pose_keep=pose_keep,
+                              flow=flow)
     return -jnp.mean(ll) / cfg.pose_dim
 
 
@@ -168,93 +193,78 @@ def nats_per_dim_to_bits_per_frame(nats_per_dim, pose_dim: int):
     return nats_per_dim * pose_dim / math.log(2.0)
 
 
-def encode(cfg: MoGlowConfig, params, poses, controls, global_cond=None) -> Array:
+def encode(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, flow=None) -> Array:
     """The latent ``z`` of every predicted frame, ``(batch, T, D)`` (teacher-forced, no dropout)."""
     poses, controls, global_cond = windows.check_window(cfg, poses, controls, global_cond)
     t = poses.shape[1] - cfg.tau - cfg.lookahead
     cond = conditioning(cfg, poses, controls, global_cond)
-    return normalise_window(cfg, params, poses[:, cfg.tau : cfg.tau + t], cond)[0]
+    return normalise_window(cfg, params, poses[:, cfg.tau : cfg.tau + t], cond, flow=flow)[0]
 
 
 # ------------------------------------------------------------------------------------------ streaming
 
 
-def initial_state(cfg: MoGlowConfig, initial_poses, initial_controls, global_cond=None) -> StreamState:
+def initial_state(cfg: MoGlowConfig, initial_poses, initial_controls, global_cond=None, *, flow=None) -> StreamState:
     """Rollout state from the first ``tau`` poses ``(batch, tau, D)`` and the first ``tau + lambda``
-    controls ``(batch, tau + lambda, C)``; recurrent states start at zero."""
+    controls ``(batch, tau + lambda, C)``; the conditioners' states start at zero."""
     history = windows.initial_history(cfg, initial_poses, initial_controls, global_cond)
-    return _stream_state(cfg, history)
+    return _stream_state(_flow(cfg, flow), history)
 
 
-def _stream_state(cfg: MoGlowConfig, history: windows.History) -> StreamState:
-    b = history.poses.shape[0]
-    h, c = recurrent.zero_state(cfg.network, cfg.num_layers, b, cfg.hidden, history.poses.dtype)
-    stack = lambda a: jnp.broadcast_to(a, (cfg.flow_steps,) + a.shape)
-    return StreamState(stack(h), stack(c), *history)
+def _stream_state(f, history: windows.History) -> StreamState:
+    return StreamState(f.init_state(None, history.poses.shape[:1], history.poses.dtype), *history)
 
 
-@functools.cache
-def _fresh_state_shape(network: str, layers: int, hidden: int) -> tuple[int, ...]:
-    """The recurrent state's shape for batch 1, traced once per configuration (the check runs on every frame)."""
-    return jax.eval_shape(lambda: recurrent.zero_state(network, layers, 1, hidden))[0].shape
+@functools.lru_cache(maxsize=64)
+def _fresh_state(f, batch: int, dtype) -> jax.ShapeDtypeStruct:
+    """The shapes of a fresh rollout state, traced once per flow and batch (the check runs on every frame)."""
+    return jax.eval_shape(lambda: f.init_state(None, (batch,), dtype))
 
 
-def _check_state(cfg: MoGlowConfig, state) -> None:
+def _check_state(cfg: MoGlowConfig, f, state) -> None:
     """A rollout state made for this configuration (from :func:`initial_state` or a previous step)."""
     if not isinstance(state, StreamState):
         raise ValueError(f"MoGlow: state must be a StreamState (moglow.initial_state), got {type(state).__name__}")
-    want = _fresh_state_shape(cfg.network, cfg.num_layers, cfg.hidden)
-    b = state.poses.shape[0] if state.poses.ndim == 3 else None
-    if (state.poses.ndim != 3 or state.poses.shape[1:] != (cfg.tau, cfg.pose_dim)
-            or state.h.shape != (cfg.flow_steps, want[0], b, want[2])):
+    shapes = lambda tree: [tuple(a.shape) for a in jax.tree_util.tree_leaves(tree)]
+    b = state.poses.shape[0] if state.poses.ndim == 3 else 1
+    want = shapes(_fresh_state(f, b, jnp.dtype(state.poses.dtype)))
+    if state.poses.ndim != 3 or state.poses.shape[1:] != (cfg.tau, cfg.pose_dim) or shapes(state.conditioner) != want:
         raise ValueError(f"MoGlow: the state does not belong to this model: poses {tuple(state.poses.shape)}, "
-                         f"conditioner state {tuple(state.h.shape)}; expected (batch, {cfg.tau}, {cfg.pose_dim}) and "
-                         f"({cfg.flow_steps}, {want[0]}, batch, {want[2]})")
+                         f"conditioner state {shapes(state.conditioner)}; expected (batch, {cfg.tau}, {cfg.pose_dim}) "
+                         f"and {want}")
 
 
-def _advance(state: StreamState, h, c, pose, controls) -> StreamState:
-    return StreamState(h, c, *windows.advance(state.history, pose, controls))
-
-
-def _generate_plain(cfg: MoGlowConfig, params, cond, z, h, c):
-    """The flow steps K-1 .. 0 in the generative direction, each through its own layers' ``forward``."""
-    actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
-
-    def body(z, xs):
-        p, h, c = xs
-        z_a, z_b = z[:, : cfg.split], z[:, cfg.split :]
-        top, (h, c) = recurrent.run_step(cfg.network, p["net"], first_projection(cfg, p["net"], z_a, cond), (h, c))
-        x_b, _ = affine_generate(z_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
-        x, _ = linear.forward(p["linear"], jnp.concatenate([z_a, x_b], axis=-1))
-        x, _ = actnorm.forward(p["actnorm"], x)
-        return x, (h, c)
-
-    pose, (h, c) = lax.scan(body, z, (params, h, c), reverse=True)
-    return pose, h, c
+def _advance(state: StreamState, conditioner, pose, controls) -> StreamState:
+    return StreamState(conditioner, *windows.advance(state.history, pose, controls))
 
 
 generation_plan = moglow_generation.generation_plan
 
 
-def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, plan=None) -> tuple[Array, StreamState]:
+def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, plan=None, *,
+                         flow=None) -> tuple[Array, StreamState]:
     """One frame in the generative direction from a given latent ``z`` ``(batch, D)``.
 
     ``plan``: a :class:`moglow_generation.GenerationPlan` precomputed by a rollout (:func:`generation_plan`),
-    None to build one in this call, or False for the plain path (each flow step's layers in turn; same values).
+    None to build one in this call, or False for the plain path (the flow's own ``forward_step``; same values).
+    A custom ``flow`` always takes the plain path.
     """
-    _check_state(cfg, state)
+    f = _flow(cfg, flow)
+    _check_state(cfg, f, state)
     control = windows.check_control(cfg, state.history, control)
     z = windows.float_array("MoGlow", "z", z, f"(batch, {cfg.pose_dim})")
     if z.shape != state.poses.shape[:1] + (cfg.pose_dim,):
         raise ValueError(f"MoGlow: z must have shape ({state.poses.shape[0]}, {cfg.pose_dim}), got {z.shape}")
     cond, controls = windows.frame_cond(state.history, control)
     z = z.astype(state.poses.dtype)
-    if plan is False:
-        pose, h, c = _generate_plain(cfg, params, cond, z, state.h, state.c)
+    if plan is False or flow is not None:
+        pose, _, conditioner = f.forward_step(params, state.conditioner, z, cond)
     else:
         plan = generation_plan(cfg, params) if plan is None else plan
-        pose, h, c = moglow_generation.generate(cfg, params, cond, z, state.h, state.c, plan)
-    return pose, _advance(state, h, c, pose, controls)
+        h, c = state.conditioner["coupling"]
+        pose, h, c = moglow_generation.generate(cfg, params, cond, z, h, c, plan)
+        conditioner = {**state.conditioner, "coupling": (h, c)}
+    return pose, _advance(state, conditioner, pose, controls)
 
 
 def _check_temperature(temperature) -> None:
@@ -266,7 +276,8 @@ def _check_temperature(temperature) -> None:
         raise ValueError(f"MoGlow: temperature must be a finite number >= 0, got {temperature}")
 
 
-def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0, plan=None) -> tuple[Array, StreamState]:
+def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0, plan=None, *,
+         flow=None) -> tuple[Array, StreamState]:
     """Streaming generation of one frame: ``control`` is ``c_{t+lambda}`` ``(batch, C)``.
 
     Draws ``z = temperature * N(0, I)`` from ``key`` (exactly 0 at temperature 0) and returns the
@@ -275,38 +286,28 @@ def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperatur
     """
     _check_temperature(temperature)
     eps = jax.random.normal(key, (state.poses.shape[0], cfg.pose_dim), state.poses.dtype)
-    return generate_from_latent(cfg, params, state, control, eps * temperature, plan)
+    return generate_from_latent(cfg, params, state, control, eps * temperature, plan, flow=flow)
 
 
-def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control) -> tuple[Array, Array, StreamState]:
+def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control, *,
+                  flow=None) -> tuple[Array, Array, StreamState]:
     """Streaming normalising direction: ``(log p(x_t | past), z_t, next state)`` for one frame."""
-    _check_state(cfg, state)
+    f = _flow(cfg, flow)
+    _check_state(cfg, f, state)
     control = windows.check_control(cfg, state.history, control)
     pose = windows.float_array("MoGlow", "pose", pose, f"(batch, {cfg.pose_dim})")
     if pose.shape != state.poses.shape[:1] + (cfg.pose_dim,):
         raise ValueError(f"MoGlow: pose must have shape ({state.poses.shape[0]}, {cfg.pose_dim}), got {pose.shape}")
     cond, controls = windows.frame_cond(state.history, control)
-    actnorm, linear = ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim)
-
-    def body(carry, xs):
-        x, log_det = carry
-        p, h, c = xs
-        x, ld1 = actnorm.inverse(p["actnorm"], x)
-        x, ld2 = linear.inverse(p["linear"], x)
-        z_a, x_b = x[:, : cfg.split], x[:, cfg.split :]
-        top, (h, c) = recurrent.run_step(cfg.network, p["net"], first_projection(cfg, p["net"], z_a, cond), (h, c))
-        z_b, ld3 = affine_normalise(x_b, top @ p["out"]["w"] + p["out"]["b"], cfg.scale_kind)
-        return (jnp.concatenate([z_a, z_b], axis=-1), log_det + ld1 + ld2 + ld3), (h, c)
-
-    zero = jnp.zeros(pose.shape[:1], pose.dtype)
-    (z, log_det), (h, c) = lax.scan(body, (pose, zero), (params, state.h, state.c))
-    return standard_normal_log_prob(z) + log_det, z, _advance(state, h, c, pose, controls)
+    z, log_det, conditioner = f.inverse_step(params, state.conditioner, pose, cond)
+    return standard_normal_log_prob(z) + log_det, z, _advance(state, conditioner, pose, controls)
 
 
 # ------------------------------------------------------------------------------------------- sampling
 
 
-def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_poses, global_cond=None) -> Array:
+def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_poses, global_cond=None, *,
+                        flow=None) -> Array:
     """Decode given per-frame latents ``(batch, frames, D)`` autoregressively: ``(batch, frames, D)``."""
     latents = windows.float_array("MoGlow", "latents", latents, f"(batch, frames, {cfg.pose_dim})")
     if latents.ndim != 3 or latents.shape[-1] != cfg.pose_dim:
@@ -314,20 +315,20 @@ def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_po
     history, future = windows.rollout_inputs(cfg, controls, initial_poses, latents.shape[1], global_cond)
     if latents.shape[0] != history.poses.shape[0]:
         raise ValueError(f"MoGlow: latents batch {latents.shape[0]} != initial_poses batch {history.poses.shape[0]}")
-    state = _stream_state(cfg, history)
-    plan = generation_plan(cfg, params)
+    f = _flow(cfg, flow)
+    plan = generation_plan(cfg, params) if flow is None else False
 
     def body(state, xs):
         control, z = xs
-        pose, state = generate_from_latent(cfg, params, state, control, z, plan)
+        pose, state = generate_from_latent(cfg, params, state, control, z, plan, flow=flow)
         return state, pose
 
-    _, poses = lax.scan(body, state, (future, jnp.swapaxes(latents, 0, 1)))
+    _, poses = lax.scan(body, _stream_state(f, history), (future, jnp.swapaxes(latents, 0, 1)))
     return jnp.swapaxes(poses, 0, 1)
 
 
 def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=1.0, num_frames: int | None = None,
-           global_cond=None) -> Array:
+           global_cond=None, *, flow=None) -> Array:
     """Autoregressive rollout of ``num_frames`` frames for a batch of independent characters.
 
     ``controls``: ``(batch, tau + num_frames + lambda, C)``, the first ``tau`` belonging to the
@@ -341,26 +342,26 @@ def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=
     if num_frames < 1:
         raise ValueError(f"MoGlow: num_frames must be >= 1, got {num_frames}")
     history, future = windows.rollout_inputs(cfg, controls, initial_poses, num_frames, global_cond)
-    state = _stream_state(cfg, history)
+    f = _flow(cfg, flow)
     keys = jax.random.split(key, num_frames)
-    plan = generation_plan(cfg, params)
+    plan = generation_plan(cfg, params) if flow is None else False
 
     def body(state, xs):
         control, k = xs
-        pose, state = step(cfg, params, state, control, k, temperature, plan)
+        pose, state = step(cfg, params, state, control, k, temperature, plan, flow=flow)
         return state, pose
 
-    _, poses = lax.scan(body, state, (future, keys))
+    _, poses = lax.scan(body, _stream_state(f, history), (future, keys))
     return jnp.swapaxes(poses, 0, 1)
 
 
-def make_sampler(cfg: MoGlowConfig, num_frames: int):
+def make_sampler(cfg: MoGlowConfig, num_frames: int, *, flow=None):
     """A jit-compiled ``sampler(params, key, controls, initial_poses, temperature, global_cond=None)``; the same
     keys give the same poses as :func:`sample` (the temperature is passed in the poses' dtype).
 
     The temperature is checked in Python before the (traced) call, so a negative value is an error.
     """
-    compiled = jax.jit(lambda p, k, c, x0, t, g: sample(cfg, p, k, c, x0, t, num_frames, g))
+    compiled = jax.jit(lambda p, k, c, x0, t, g: sample(cfg, p, k, c, x0, t, num_frames, g, flow=flow))
 
     def sampler(params, key, controls, initial_poses, temperature=1.0, global_cond=None):
         _check_temperature(temperature)

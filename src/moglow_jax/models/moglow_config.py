@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import jax
 
-from . import recurrent, windows
+from ..flows import recurrent
+from . import windows
 
 Array = jax.Array
 
@@ -29,13 +30,13 @@ class MoGlowConfig:
     scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
     global_dim: int = 0
     #: How training evaluates a window: ``sequential`` (default) scans the K steps and, inside each, the
-    #: time; ``wavefront`` (:mod:`.moglow_wavefront`) runs one loop of ``T + K - 1`` iterations in which every
+    #: time; ``wavefront`` (:class:`moglow_jax.flows.Wavefront`) runs one loop of ``T + K - 1`` iterations in which every
     #: flow step advances one frame at once. Both compute the same function (a test pins it).
     schedule: Literal["wavefront", "sequential"] = "sequential"
     #: Rematerialise the wavefront body in the backward pass, saving only matrix-product outputs
     #: (``jax.checkpoint`` with ``dots_saveable``): less memory for a little recomputed elementwise work.
     remat: bool = False
-    #: LSTM only: reverse-mode derivatives from the hand-written backward pass (:func:`recurrent.lstm_layer`,
+    #: LSTM only: reverse-mode derivatives from the hand-written backward pass (:func:`flows.recurrent.lstm_layer`,
     #: :func:`recurrent.project`); the same derivatives as autodiff to float rounding. It has no forward-mode
     #: rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
     fused_backward: bool = True
@@ -95,14 +96,15 @@ def preset(name: str, **overrides) -> MoGlowConfig:
 class StreamState(NamedTuple):
     """Carry of the autoregressive rollout (a pytree).
 
-    ``h``, ``c``: recurrent states, ``(K, layers, batch, hidden)`` (``tcn``: ``h`` holds each step's past
-    activations, ``(K, 2^layers - 1, batch, hidden)``, and ``c`` is empty); ``poses``: the last ``tau`` poses,
+    ``conditioner``: the flow's state (:mod:`moglow_jax.flows.sequence`); for the default flow a dict with one
+    entry per step member, ``{"actnorm": (), "linear": (), "coupling": (h, c)}``, ``h`` and ``c`` the recurrent
+    states ``(K, layers, batch, hidden)`` (``tcn``: ``h`` holds each step's past activations,
+    ``(K, 2^layers - 1, batch, hidden)``, and ``c`` is empty); ``poses``: the last ``tau`` poses,
     ``(batch, tau, D)``; ``controls``: the last ``tau + lambda`` controls, ``(batch, tau + lambda, C)``;
     ``global_cond``: ``(batch, G)``.
     """
 
-    h: Array
-    c: Array
+    conditioner: Any
     poses: Array
     controls: Array
     global_cond: Array

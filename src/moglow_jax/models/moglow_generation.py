@@ -1,7 +1,7 @@
 """MoGlow's generative direction for one frame, laid out for speed (:class:`GenerationPlan`).
 
-The same maths as running the flow steps backwards one by one (``moglow.generate_from_latent`` with
-``plan=False`` does that, through the flow's own layers); a test pins the two equal. What differs is the layout:
+The same maths as the flow's own one-frame generative pass (``moglow.generate_from_latent`` with ``plan=False``
+runs :meth:`moglow_jax.flows.Stack.forward_step`); a test pins the two equal, for every conditioner. What differs is the layout:
 the weights each flow step reads are copied out once per set of parameters, and at small batches every
 product that does not depend on the previous step's output is computed before the flow-step loop.
 Measurements: ``benchmarks/README.md`` (generation).
@@ -18,7 +18,7 @@ from jax import lax
 from ..flows.actnorm import ActNorm
 from ..flows.coupling import affine_generate
 from ..flows.linear import LULinear
-from . import recurrent, temporal_conv
+from ..flows import recurrent, temporal_conv
 
 Array = jax.Array
 
@@ -51,6 +51,12 @@ class GenerationPlan(NamedTuple):
     steps: tuple
 
 
+def _network(params):
+    """The couplings' conditioner weights (stacked over the K steps): hidden layers and output layer."""
+    conditioner = params["coupling"]["conditioner"]
+    return conditioner["net"], conditioner["out"]
+
+
 def recurrent_bias(layer) -> Array:
     """``b_hh`` of a recurrent layer, zeros for a layer that keeps one bias (``two_biases=False``)."""
     return layer.get("b_hh", jnp.zeros_like(layer["b_ih"]))
@@ -59,7 +65,7 @@ def recurrent_bias(layer) -> Array:
 def generation_plan(cfg, params) -> GenerationPlan:
     """Per-parameter constants for :func:`generate` (``moglow.step`` and ``moglow.generate_from_latent``); a rollout
     or a streaming loop computes it once (copies of the weights the flow-step loop reads, laid out per step) and reuses it."""
-    net = params["net"]
+    net, out = _network(params)
     w = net[0]["w_ih"]  # (K, split + cond_dim, G*H)
     k_steps, _, gh = w.shape
     cond_w = jnp.moveaxis(w[:, cfg.split :], 0, 1).reshape(cfg.cond_dim, k_steps * gh)
@@ -71,7 +77,7 @@ def generation_plan(cfg, params) -> GenerationPlan:
         "recurrent": ([{"w_hh": layer["w_hh"], "b_hh": recurrent_bias(layer)} for layer in net]
                       if cfg.network in ("lstm", "gru") else []),
         "upper": [{k: v for k, v in layer.items() if k not in ("w_hh", "b_hh")} for layer in net[1:]],
-        "out": params["out"],
+        "out": out,
     }
     steps = tuple(jax.tree_util.tree_map(lambda a, k=k: a[k], stacked) for k in range(k_steps))
     return GenerationPlan(cond_w, steps)
@@ -115,7 +121,7 @@ def generate(cfg, params, cond, z, h, c, plan: GenerationPlan):
     inside the loop. Inside the loop, step k's weights are its own arrays from the plan, chosen by
     ``lax.switch`` (no per-step copy of a slice of a stacked weight).
     """
-    net = params["net"]
+    net, _ = _network(params)
     b, k_steps = cond.shape[0], cfg.flow_steps
     gh = net[0]["b_ih"].shape[-1]
     small = b <= HOIST_MAX_BATCH

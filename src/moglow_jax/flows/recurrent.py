@@ -1,4 +1,5 @@
-"""Recurrent and feed-forward conditioner networks for MoGlow's couplings, as plain parameter pytrees.
+"""The recurrent and feed-forward networks behind the sequence conditioners (:mod:`.sequence_conditioners`), as
+plain parameter pytrees and functions.
 
 Conventions follow PyTorch so that reference weights load one to one (weights stored transposed,
 ``x @ w_ih`` instead of ``w_ih @ x``):
