@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from moglow_jax.flows import multiscale
+from moglow_jax.flows.sequence_conditioners import WindowConv
 from moglow_jax.models import fixed_glow as fg
 
 from .conftest import x64_context
@@ -65,16 +67,16 @@ def test_split_log_density_adds_up():
 
 def test_squeeze_unsqueeze_are_inverses():
     x = jax.random.normal(jax.random.PRNGKey(0), (2, 8, 5))
-    np.testing.assert_array_equal(fg.unsqueeze(fg.squeeze(x)), x)
-    np.testing.assert_array_equal(fg.squeeze(x)[:, 1, :5], x[:, 2])  # frames 2i, 2i+1 side by side
-    np.testing.assert_array_equal(fg.squeeze(x)[:, 1, 5:], x[:, 3])
+    np.testing.assert_array_equal(multiscale.unsqueeze(multiscale.squeeze(x)), x)
+    np.testing.assert_array_equal(multiscale.squeeze(x)[:, 1, :5], x[:, 2])  # frames 2i, 2i+1 side by side
+    np.testing.assert_array_equal(multiscale.squeeze(x)[:, 1, 5:], x[:, 3])
 
 
 def test_receptive_field_of_the_coupling_network_is_three_frames():
-    p = fg._init_net(jax.random.PRNGKey(0), 4, 8, 6, jnp.float32)
-    p = perturb(p, jax.random.PRNGKey(1))
+    net = WindowConv(8)
+    p = perturb(net.init(jax.random.PRNGKey(0), 3, 1, 6, jnp.float32), jax.random.PRNGKey(1))
     x = jax.random.normal(jax.random.PRNGKey(2), (1, 10, 4))
-    jac = jax.jacfwd(lambda v: fg._net(p, v)[0, 5])(x)  # output at frame 5
+    jac = jax.jacfwd(lambda v: net.run_sequence(p, v[..., :3], v[..., 3:])[0, 5])(x)  # output at frame 5
     touched = np.nonzero(np.abs(np.asarray(jac)).sum(axis=(0, 1, 3)))[0]
     np.testing.assert_array_equal(touched, [4, 5, 6])
 
@@ -127,7 +129,8 @@ def test_bounded_scales_keep_generation_finite_where_the_networks_ask_for_extrem
     for cfg in (SMALL, legacy):
         params = make(cfg, batch=2, perturbed=False)[0]
         for level in params:
-            level["steps"]["net"]["b3"] = level["steps"]["net"]["b3"].at[..., 1::2].set(-50.0)  # raw scale
+            net = level["steps"]["coupling"]["conditioner"]
+            net["b3"] = net["b3"].at[..., 1::2].set(-50.0)  # raw scale
             level["prior"]["b"] = level["prior"]["b"].at[1::2].set(500.0)  # log-scale
         outs[cfg.scale_kind] = np.asarray(jax.jit(lambda p, e, c, cfg=cfg: fg.decode(cfg, p, e, c))(params, eps, c))
     assert not np.isfinite(outs["sigmoid"]).all()

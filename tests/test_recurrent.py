@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from moglow_jax.models import moglow as mg
 from moglow_jax.flows import recurrent
+from moglow_jax.models import moglow as mg
 
 from .conftest import x64_context
 from .helpers import perturb

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from moglow_jax.flows import FROZEN_KEYS
-from moglow_jax.models import moglow as mg
 from moglow_jax.flows import temporal_conv as tc
+from moglow_jax.models import moglow as mg
 
 from .conftest import x64_context
 from .helpers import perturb

@@ -37,12 +37,14 @@ from dataclasses import asdict, dataclass
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from ..flows.actnorm import ActNorm
 from ..flows.base import standard_normal_log_prob
-from ..flows.coupling import affine_generate, affine_normalise
+from ..flows.compose import Chain, Stack
+from ..flows.coupling import AffineCoupling
 from ..flows.linear import LULinear
+from ..flows.multiscale import LearnedPrior, Level, MultiScale
+from ..flows.sequence_conditioners import WindowConv
 
 Array = jax.Array
 
@@ -116,159 +118,52 @@ def check_window(cfg: FixedGlowConfig, poses, controls) -> tuple[Array, Array]:
     return poses, controls
 
 
-# --------------------------------------------------------------------------------- building blocks
-
-
-def squeeze(x: Array) -> Array:
-    """``(B, T, D) -> (B, T/2, 2D)``: frames ``2i`` and ``2i+1`` side by side."""
-    b, t, d = x.shape
-    return x.reshape(b, t // 2, 2 * d)
-
-
-def unsqueeze(x: Array) -> Array:
-    b, t, d = x.shape
-    return x.reshape(b, 2 * t, d // 2)
-
-
-def temporal_features(x: Array) -> Array:
-    """Frames ``t-1, t, t+1`` side by side (zeros beyond the ends): ``(B, T, 3D)``."""
-    pad = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
-    return jnp.concatenate([pad[:, :-2], pad[:, 1:-1], pad[:, 2:]], axis=-1)
-
-
-def _init_net(key, in_dim: int, hidden: int, out_dim: int, dtype):
-    k1, k2 = jax.random.split(key)
-    glorot = lambda k, shape: jax.random.normal(k, shape, dtype) * jnp.sqrt(2.0 / (shape[0] + shape[1]))
-    return {
-        "w1": glorot(k1, (3 * in_dim, hidden)), "b1": jnp.zeros((hidden,), dtype),
-        "w2": glorot(k2, (hidden, hidden)), "b2": jnp.zeros((hidden,), dtype),
-        "w3": jnp.zeros((hidden, out_dim), dtype), "b3": jnp.zeros((out_dim,), dtype),
-    }
-
-
-def _net(p, x: Array) -> Array:
-    """Width-3 convolution, ReLU, width-1, ReLU, width-1 (zero-initialised)."""
-    h = jax.nn.relu(temporal_features(x) @ p["w1"] + p["b1"])
-    h = jax.nn.relu(h @ p["w2"] + p["b2"])
-    return h @ p["w3"] + p["b3"]
-
-
-def _prior_init(key, in_dim: int, out_dim: int, dtype):
-    return {"w": jnp.zeros((3 * in_dim, 2 * out_dim), dtype), "b": jnp.zeros((2 * out_dim,), dtype)}
-
-
-def _prior(cfg: FixedGlowConfig, p, h: Array) -> tuple[Array, Array]:
-    out = temporal_features(h) @ p["w"] + p["b"]
-    mean, log_scale = out[..., 0::2], out[..., 1::2]
-    if cfg.prior_clamp:
-        log_scale = cfg.prior_clamp * jnp.tanh(log_scale / cfg.prior_clamp)
-    return mean, log_scale
-
-
 # ------------------------------------------------------------------------------------------- model
+
+#: The names of a flow step's members, in the normalising order (the keys of its parameters).
+STEP_NAMES = ("actnorm", "linear", "coupling")
+
+
+def flow(cfg: FixedGlowConfig) -> MultiScale:
+    """The model as :mod:`moglow_jax.flows` parts: per level, ``K`` steps of ``Chain([ActNorm, LULinear,
+    AffineCoupling(WindowConv)])`` scanned over the steps, and a learned prior (:mod:`moglow_jax.flows.multiscale`)."""
+    levels = []
+    for d, cd, split in cfg.level_dims():
+        coupling = AffineCoupling(d, WindowConv(cfg.hidden), cd, cfg.scale_kind, cfg.clamp)
+        steps = Stack(Chain([ActNorm(d), LULinear(d), coupling], names=STEP_NAMES), cfg.flow_steps)
+        prior = LearnedPrior(split, d - split + cd, cfg.prior_clamp) if split else LearnedPrior(d, cd, cfg.prior_clamp)
+        levels.append(Level(steps, prior, split))
+    return MultiScale(tuple(levels))
 
 
 def init(cfg: FixedGlowConfig, key: Array, poses, controls, dtype=jnp.float32):
     """Parameters; every actnorm initialised from this batch (data-dependent, in the normalising order)."""
     x, c = check_window(cfg, poses, controls)
-    x, c = x.astype(dtype), c.astype(dtype)
-    params = []
-    keys = jax.random.split(key, cfg.num_levels)
-    for level, (d, cd, split) in enumerate(cfg.level_dims()):
-        actnorm, linear = ActNorm(d), LULinear(d)
-        half = d // 2
-
-        def body(x, k, d=d, cd=cd, half=half, actnorm=actnorm, linear=linear):
-            k1, k2 = jax.random.split(k)
-            an = actnorm.init(None, x)
-            x, _ = actnorm.inverse(an, x)
-            lu = linear.init(k1, x)
-            x, _ = linear.inverse(lu, x)
-            net = _init_net(k2, half + cd, cfg.hidden, 2 * (d - half), dtype)
-            x_b, _ = affine_normalise(x[..., half:], jnp.zeros(x.shape[:-1] + (2 * (d - half),), dtype), cfg.scale_kind,
-                                      cfg.clamp)
-            return jnp.concatenate([x[..., :half], x_b], axis=-1), {"actnorm": an, "linear": lu, "net": net}
-
-        k_steps, k_prior = jax.random.split(keys[level])
-        x, steps = lax.scan(body, x, jax.random.split(k_steps, cfg.flow_steps))
-        level_params = {"steps": steps}
-        if split:
-            level_params["prior"] = _prior_init(k_prior, d - split + cd, split, dtype)
-            x = squeeze(x[..., split:])
-            c = squeeze(c)
-        else:
-            level_params["prior"] = _prior_init(k_prior, cd, d, dtype)
-        params.append(level_params)
-    return params
+    return flow(cfg).init(key, x.astype(dtype), c.astype(dtype))
 
 
-def _steps_normalise(cfg: FixedGlowConfig, d: int, steps, x, c):
-    actnorm, linear, half = ActNorm(d), LULinear(d), d // 2
+def upgrade_params(params):
+    """Parameters saved before the model was composed from :mod:`moglow_jax.flows` (each level's steps holding
+    ``actnorm``, ``linear`` and ``net``) in the current layout (``net`` becomes ``coupling.conditioner``); current
+    parameters are returned unchanged."""
+    def level(p):
+        steps = p["steps"]
+        if isinstance(steps, dict) and set(steps) == {"actnorm", "linear", "net"}:
+            steps = {"actnorm": steps["actnorm"], "linear": steps["linear"], "coupling": {"conditioner": steps["net"]}}
+        return {**p, "steps": steps}
 
-    def body(carry, p):
-        x, ld = carry
-        x, l1 = actnorm.inverse(p["actnorm"], x)
-        x, l2 = linear.inverse(p["linear"], x)
-        h = _net(p["net"], jnp.concatenate([x[..., :half], c], axis=-1))
-        x_b, l3 = affine_normalise(x[..., half:], h, cfg.scale_kind, cfg.clamp)
-        return (jnp.concatenate([x[..., :half], x_b], axis=-1), ld + l1 + l2 + l3), None
-
-    (x, ld), _ = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), steps)
-    return x, jnp.sum(ld, axis=-1)
-
-
-def _steps_generate(cfg: FixedGlowConfig, d: int, steps, z, c):
-    actnorm, linear, half = ActNorm(d), LULinear(d), d // 2
-
-    def body(z, p):
-        h = _net(p["net"], jnp.concatenate([z[..., :half], c], axis=-1))
-        x_b, _ = affine_generate(z[..., half:], h, cfg.scale_kind, cfg.clamp)
-        x, _ = linear.forward(p["linear"], jnp.concatenate([z[..., :half], x_b], axis=-1))
-        x, _ = actnorm.forward(p["actnorm"], x)
-        return x, None
-
-    x, _ = lax.scan(body, z, steps, reverse=True)
-    return x
+    return [level(p) for p in params] if isinstance(params, (list, tuple)) else params
 
 
 def encode(cfg: FixedGlowConfig, params, poses, controls) -> tuple[list[Array], Array]:
     """Standardised latents (one array per factored-out part, then the top) and ``log_det`` ``(batch,)``."""
     x, c = check_window(cfg, poses, controls)
-    eps, log_det = [], jnp.zeros(x.shape[0], x.dtype)
-    for level, (d, _, split) in enumerate(cfg.level_dims()):
-        x, ld = _steps_normalise(cfg, d, params[level]["steps"], x, c)
-        log_det = log_det + ld
-        if split:
-            z_out, h = x[..., :split], x[..., split:]
-            mean, logs = _prior(cfg, params[level]["prior"], jnp.concatenate([h, c], axis=-1))
-            x, c = squeeze(h), squeeze(c)
-        else:
-            z_out = x
-            mean, logs = _prior(cfg, params[level]["prior"], c)
-        eps.append((z_out - mean) * jnp.exp(-logs))
-        log_det = log_det - jnp.sum(logs, axis=(-2, -1))
-    return eps, log_det
+    return flow(cfg).inverse(params, x, c)
 
 
 def decode(cfg: FixedGlowConfig, params, eps: list[Array], controls) -> Array:
     """The inverse of :func:`encode`: poses ``(batch, T, D)`` from standardised latents."""
-    controls = jnp.asarray(controls)
-    cs = [controls]
-    for _ in range(cfg.num_levels - 1):
-        cs.append(squeeze(cs[-1]))
-    x = None
-    for level in range(cfg.num_levels - 1, -1, -1):
-        d, cd, split = cfg.level_dims()[level]
-        c = cs[level]
-        if split:
-            h = unsqueeze(x)
-            mean, logs = _prior(cfg, params[level]["prior"], jnp.concatenate([h, c], axis=-1))
-            x = jnp.concatenate([eps[level] * jnp.exp(logs) + mean, h], axis=-1)
-        else:
-            mean, logs = _prior(cfg, params[level]["prior"], c)
-            x = eps[level] * jnp.exp(logs) + mean
-        x = _steps_generate(cfg, d, params[level]["steps"], x, c)
-    return x
+    return flow(cfg).forward(params, eps, jnp.asarray(controls))
 
 
 def log_likelihood(cfg: FixedGlowConfig, params, poses, controls) -> Array:

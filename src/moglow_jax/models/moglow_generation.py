@@ -15,10 +15,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from ..flows import recurrent, temporal_conv
 from ..flows.actnorm import ActNorm
 from ..flows.coupling import affine_generate
 from ..flows.linear import LULinear
-from ..flows import recurrent, temporal_conv
 
 Array = jax.Array
 

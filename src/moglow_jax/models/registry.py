@@ -16,7 +16,9 @@ A :class:`ModelSpec` gives:
 * ``rollout(cfg, params, key, controls, initial_poses, temperature, num_frames, global_cond)`` for the
   autoregressive models (``(batch, num_frames, D)`` after ``tau`` given poses), or ``None``;
   ``sample_long(cfg, params, key, controls, temperature)`` for the fixed-length model (``(batch, F, D)`` from
-  controls alone), or ``None``.
+  controls alone), or ``None``;
+* ``upgrade_params(params)``: parameters saved in an older layout, in the current one (run directories apply it
+  when they load a checkpoint).
 
 ``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)``.
 """
@@ -43,6 +45,8 @@ class ModelSpec:
     frame_multiple: Callable[[Any], int] = lambda cfg: 1
     rollout: Callable | None = None
     sample_long: Callable | None = None
+    #: Parameters in an older layout (saved by an earlier version) to the current one; current ones unchanged.
+    upgrade_params: Callable = lambda params: params
 
     @property
     def autoregressive(self) -> bool:
@@ -68,6 +72,7 @@ _MOGLOW = ModelSpec(
     eval_nll=lambda cfg, p, b: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond")),
     noise=_dropout_noise,
     rollout=moglow.sample,
+    upgrade_params=moglow.upgrade_params,
 )
 
 _FIXED = ModelSpec(
@@ -80,6 +85,7 @@ _FIXED = ModelSpec(
     eval_nll=lambda cfg, p, b: fixed_glow.nll(cfg, p, b["poses"], b["controls"]),
     frame_multiple=lambda cfg: cfg.frame_multiple,
     sample_long=fixed_glow.sample_long,
+    upgrade_params=fixed_glow.upgrade_params,
 )
 
 

@@ -152,13 +152,27 @@ class Run:
             raise RunError(f"checkpoint {step} in {self.checkpoint_dir} cannot be read ({type(e).__name__}: "
                            f"{str(e)[:200]}); {offer}") from None
 
+    def _upgrade(self, cfg: TrainConfig, params):
+        from ..models import registry
+
+        return registry.spec(cfg.model_type).upgrade_params(params)
+
     def restore_state(self, state_like, manager=None):
         """The latest checkpoint's training state, shaped like ``state_like``."""
         import jax
         import orbax.checkpoint as ocp
 
+        manager = manager or self.checkpoint_manager()
         abstract = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), state_like)
-        return self._restore(manager or self.checkpoint_manager(), ocp.args.StandardRestore(abstract))
+        try:
+            return self._restore(manager, ocp.args.StandardRestore(abstract))
+        except RunError:
+            raw = self._restore(manager, ocp.args.StandardRestore())["params"]
+            if self._upgrade(self.config(), raw) is not raw:
+                raise RunError(f"the checkpoints in {self.checkpoint_dir} hold parameters in the layout of an earlier "
+                               f"version of moglow-jax: sampling and evaluation read them (converted), but training "
+                               f"cannot resume from them; start a new run directory") from None
+            raise
 
     def load(self) -> tuple[TrainConfig, dict, Normaliser]:
         """Configuration, parameters (of the latest checkpoint) and normaliser, for sampling and evaluation."""
@@ -168,7 +182,7 @@ class Run:
             raise RunError(f"{self.path} is not a run directory (no {CONFIG_FILE})")
         cfg, normaliser = self.config(), self.normaliser()
         restored = self._restore(self.checkpoint_manager(), ocp.args.StandardRestore())
-        return cfg, restored["params"], normaliser
+        return cfg, self._upgrade(cfg, restored["params"]), normaliser
 
 
 def load_params(run_dir) -> tuple[TrainConfig, dict, Normaliser]:
