@@ -7,7 +7,9 @@ On a shared machine whose speed drifts by up to 2x between minutes, two separate
 change. Here both versions are compiled in the same process and timed call by call, in alternating order
 (ABBA...), so drift hits both alike; the paired ratio (median of new/baseline per pair) is the figure to quote.
 It also prints the largest difference of the loss and of every gradient between the two versions (the same
-function must give the same values to float rounding).
+function must give the same values to float rounding; both run on the baseline's parameters, converted to this
+tree's layout by ``moglow.upgrade_params``). ``--what sample`` times the compiled rollout instead (the
+"loss" difference is then the largest difference of the sampled poses).
 
 The baseline package is copied to a temporary folder as ``moglow_jax_baseline`` (its imports are relative), so
 the two versions do not collide.
@@ -61,6 +63,9 @@ def main():
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--frames", type=int, default=70, help="predicted frames per window")
     p.add_argument("--pairs", type=int, default=20)
+    p.add_argument("--what", choices=("train", "sample"), default="train",
+                   help="train: the training gradient; sample: the compiled rollout of --frames frames")
+    p.add_argument("--out", type=Path, default=None, help="also write the report here (JSON)")
     args = p.parse_args()
 
     sys.path.insert(0, str(ROOT / "src"))
@@ -72,18 +77,26 @@ def main():
     baseline = load_baseline(args.baseline_src)
     overrides = parse_overrides(args.set)
     key = jax.random.PRNGKey(0)
-    steps, outputs = {}, {}
+    steps, outputs, first = {}, {}, None
     for name, m in (("baseline", baseline), ("current", current)):
         cfg = replace(m.preset(args.preset), **overrides)
         n = args.frames + cfg.tau + cfg.lookahead
         poses = jax.random.normal(key, (args.batch, n, cfg.pose_dim))
         controls = jax.random.normal(key, (args.batch, n, cfg.control_dim))
-        params = jax.jit(lambda k, m=m, cfg=cfg: m.init(cfg, k, poses, controls))(key)
-        keep = m.dropout_mask(cfg, key, args.batch, n)
-        grad = jax.jit(jax.value_and_grad(lambda p, x, c, m=m, cfg=cfg, keep=keep: m.nll(cfg, p, x, c, pose_keep=keep)))
-        outputs[name] = jax.block_until_ready(grad(params, poses, controls))
-        steps[name] = (grad, params, poses, controls)
+        if first is None:
+            params = first = jax.jit(lambda k, m=m, cfg=cfg: m.init(cfg, k, poses, controls))(key)
+        else:  # the same parameters, in this tree's layout
+            params = getattr(m, "upgrade_params", lambda p: p)(first)
+        if args.what == "train":
+            keep = m.dropout_mask(cfg, key, args.batch, n)
+            fn = jax.jit(jax.value_and_grad(lambda p, x, c, m=m, cfg=cfg, keep=keep: m.nll(cfg, p, x, c, pose_keep=keep)))
+        else:
+            sampler = m.make_sampler(cfg, args.frames)
+            fn = lambda p, x, c, sampler=sampler, cfg=cfg: (sampler(p, key, c, x[:, : cfg.tau], 1.0), p)
+        outputs[name] = jax.block_until_ready(fn(params, poses, controls))
+        steps[name] = (fn, params, poses, controls)
     (loss_a, grads_a), (loss_b, grads_b) = outputs["baseline"], outputs["current"]
+    grads_a = getattr(current, "upgrade_params", lambda p: p)(grads_a)
     grad_diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
                     zip(jax.tree_util.tree_leaves(grads_a), jax.tree_util.tree_leaves(grads_b)))
     times = {"baseline": [], "current": []}
@@ -94,14 +107,22 @@ def main():
             jax.block_until_ready(grad(params, poses, controls))
             times[name].append(time.perf_counter() - t)
     ratios = [b / a for a, b in zip(times["baseline"], times["current"])]
-    print(json.dumps({
-        "preset": args.preset, "overrides": args.set, "batch": args.batch, "frames": args.frames, "pairs": args.pairs,
-        "baseline_src": str(args.baseline_src), "loss_difference": float(abs(loss_a - loss_b)),
+    import platform
+    import subprocess
+
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    report = {
+        "what": args.what, "commit": commit.strip(), "machine": f"{platform.processor() or platform.machine()}, "
+        f"{len(jax.devices())} jax device(s)", "preset": args.preset, "overrides": args.set, "batch": args.batch, "frames": args.frames, "pairs": args.pairs,
+        "baseline_src": str(args.baseline_src), "loss_difference": float(jnp.max(jnp.abs(loss_a - loss_b))),
         "max_gradient_difference": grad_diff,
         "baseline_median_s": statistics.median(times["baseline"]), "current_median_s": statistics.median(times["current"]),
         "paired_ratio_median": statistics.median(ratios), "paired_ratio_p25_p75": statistics.quantiles(ratios, n=4)[::2],
         "baseline_s": times["baseline"], "current_s": times["current"],  # call by call, in the order of the pairs
-    }, indent=2))
+    }
+    print(json.dumps(report, indent=2))
+    if args.out:
+        args.out.write_text(json.dumps(report, indent=1))
 
 
 if __name__ == "__main__":
