@@ -42,6 +42,14 @@ def load_baseline(src: Path):
     return baseline
 
 
+def op_counts(hlo_text: str) -> dict[str, int]:
+    """How many of each instruction (``dot``, ``fusion``, ``while``, ...) an optimised XLA program holds."""
+    import collections
+    import re
+
+    return dict(collections.Counter(re.findall(r"= \S+ ([a-z][\w-]*)\(", hlo_text)))
+
+
 def parse_overrides(pairs):
     out = {}
     for item in pairs:
@@ -77,7 +85,7 @@ def main():
     baseline = load_baseline(args.baseline_src)
     overrides = parse_overrides(args.set)
     key = jax.random.PRNGKey(0)
-    steps, outputs, first = {}, {}, None
+    steps, outputs, first, ops = {}, {}, None, {}
     for name, m in (("baseline", baseline), ("current", current)):
         cfg = replace(m.preset(args.preset), **overrides)
         n = args.frames + cfg.tau + cfg.lookahead
@@ -95,6 +103,8 @@ def main():
             fn = lambda p, x, c, sampler=sampler, cfg=cfg: (sampler(p, key, c, x[:, : cfg.tau], 1.0), p)
         outputs[name] = jax.block_until_ready(fn(params, poses, controls))
         steps[name] = (fn, params, poses, controls)
+        if args.what == "train":
+            ops[name] = op_counts(fn.lower(params, poses, controls).compile().as_text())
     (loss_a, grads_a), (loss_b, grads_b) = outputs["baseline"], outputs["current"]
     grads_a = getattr(current, "upgrade_params", lambda p: p)(grads_a)
     grad_diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
@@ -113,9 +123,14 @@ def main():
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
     report = {
         "what": args.what, "commit": commit.strip(), "machine": f"{platform.processor() or platform.machine()}, "
-        f"{len(jax.devices())} jax device(s)", "preset": args.preset, "overrides": args.set, "batch": args.batch, "frames": args.frames, "pairs": args.pairs,
+        f"{len(jax.devices())} jax device(s)", "preset": args.preset, "overrides": args.set, "batch": args.batch,
+        "frames": args.frames, "pairs": args.pairs,
         "baseline_src": str(args.baseline_src), "loss_difference": float(jnp.max(jnp.abs(loss_a - loss_b))),
         "max_gradient_difference": grad_diff,
+        # Instructions of the optimised programs whose counts differ between the two versions (train only).
+        "program_op_count_differences": {k: [ops["baseline"].get(k, 0), ops["current"].get(k, 0)]
+                                         for k in sorted(set(ops.get("baseline", {})) | set(ops.get("current", {})))
+                                         if ops["baseline"].get(k, 0) != ops["current"].get(k, 0)} if ops else None,
         "baseline_median_s": statistics.median(times["baseline"]), "current_median_s": statistics.median(times["current"]),
         "paired_ratio_median": statistics.median(ratios), "paired_ratio_p25_p75": statistics.quantiles(ratios, n=4)[::2],
         "baseline_s": times["baseline"], "current_s": times["current"],  # call by call, in the order of the pairs

@@ -71,7 +71,8 @@ for name, kw in variants.items():
         continue
     poses, controls = data(jax.random.PRNGKey(0), 3, 16, 7, 3)
     g = jax.random.normal(jax.random.PRNGKey(5), (3, cfg.global_dim), jnp.float64) if cfg.global_dim else None
-    params = params_for(name, lambda: moved(f64(mg.init(cfg, jax.random.PRNGKey(1), poses, controls, g, dtype=jnp.float64)), 2), mg)
+    make = lambda: moved(f64(mg.init(cfg, jax.random.PRNGKey(1), poses, controls, g, dtype=jnp.float64)), 2)
+    params = params_for(name, make, mg)
     nll = mg.nll(cfg, params, poses, controls, g)
     z = mg.encode(cfg, params, poses, controls, g)
     x = mg.sample(cfg, params, jax.random.PRNGKey(3), controls, poses[:, :3], 0.8, 16 - 3 - cfg.lookahead, g)

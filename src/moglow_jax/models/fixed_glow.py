@@ -38,11 +38,9 @@ from dataclasses import asdict, dataclass
 import jax
 import jax.numpy as jnp
 
-from ..flows.actnorm import ActNorm
 from ..flows.base import standard_normal_log_prob
-from ..flows.compose import Chain, Stack
 from ..flows.coupling import AffineCoupling
-from ..flows.linear import LULinear
+from ..flows.glow import glow
 from ..flows.multiscale import LearnedPrior, Level, MultiScale
 from ..flows.sequence_conditioners import WindowConv
 
@@ -120,17 +118,14 @@ def check_window(cfg: FixedGlowConfig, poses, controls) -> tuple[Array, Array]:
 
 # ------------------------------------------------------------------------------------------- model
 
-#: The names of a flow step's members, in the normalising order (the keys of its parameters).
-STEP_NAMES = ("actnorm", "linear", "coupling")
-
-
 def flow(cfg: FixedGlowConfig) -> MultiScale:
-    """The model as :mod:`moglow_jax.flows` parts: per level, ``K`` steps of ``Chain([ActNorm, LULinear,
-    AffineCoupling(WindowConv)])`` scanned over the steps, and a learned prior (:mod:`moglow_jax.flows.multiscale`)."""
+    """The model as :mod:`moglow_jax.flows` parts: per level, ``K`` Glow steps (:func:`moglow_jax.flows.glow`:
+    ActNorm, LULinear and an AffineCoupling with a :class:`WindowConv` conditioner) scanned over the steps, and a
+    learned prior (:mod:`moglow_jax.flows.multiscale`)."""
     levels = []
     for d, cd, split in cfg.level_dims():
         coupling = AffineCoupling(d, WindowConv(cfg.hidden), cd, cfg.scale_kind, cfg.clamp)
-        steps = Stack(Chain([ActNorm(d), LULinear(d), coupling], names=STEP_NAMES), cfg.flow_steps)
+        steps = glow(d, cfg.flow_steps, coupling=coupling)
         prior = LearnedPrior(split, d - split + cd, cfg.prior_clamp) if split else LearnedPrior(d, cd, cfg.prior_clamp)
         levels.append(Level(steps, prior, split))
     return MultiScale(tuple(levels))

@@ -38,34 +38,29 @@ import numpy as np
 from jax import lax
 
 from ..flows import sequence_conditioners
-from ..flows.actnorm import ActNorm
 from ..flows.base import standard_normal_log_prob
-from ..flows.compose import Chain, Stack
 from ..flows.coupling import AffineCoupling
-from ..flows.linear import LULinear
+from ..flows.glow import STEP_NAMES, glow
 from ..flows.wavefront import Wavefront
 from . import moglow_generation, windows
 from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
 from .windows import conditioning, dropout_mask
 
 __all__ = [
-    "MoGlowConfig", "PRESETS", "StreamState", "generation_plan", "conditioning", "count_parameters", "dropout_mask",
+    "MoGlowConfig", "PRESETS", "STEP_NAMES", "StreamState", "generation_plan", "conditioning", "count_parameters", "dropout_mask",
     "encode", "flow", "frame_log_likelihood", "generate_from_latent", "init", "initial_state", "log_prob_step",
     "make_sampler", "nll", "preset", "sample", "sample_from_latents", "step", "upgrade_params",
 ]
 
 Array = jax.Array
 
-#: The names of a flow step's members, in the normalising order (the keys of its parameters and state).
-STEP_NAMES = ("actnorm", "linear", "coupling")
-
-
 # ----------------------------------------------------------------------------------------- building
 
 
 def flow(cfg: MoGlowConfig, coupling=None, context_is_data: bool = False):
-    """The per-frame flow: ``K`` steps of ``Chain([ActNorm, LULinear, coupling])`` (names :data:`STEP_NAMES`),
-    scanned over the steps, with the wavefront schedule when ``cfg.schedule`` asks for it.
+    """The per-frame flow: ``K`` steps of ``Chain([ActNorm, LULinear, coupling])`` (:func:`moglow_jax.flows.glow`,
+    members named :data:`STEP_NAMES`), scanned over the steps, with the wavefront schedule when ``cfg.schedule``
+    asks for it.
 
     ``coupling``: None for an affine coupling with ``cfg``'s conditioner (``network``, ``hidden``,
     ``num_layers``, ...), or any bijector of dim ``pose_dim`` taking the ``cond_dim`` context (for instance
@@ -77,7 +72,7 @@ def flow(cfg: MoGlowConfig, coupling=None, context_is_data: bool = False):
             cfg.network, cfg.hidden, cfg.num_layers, two_biases=cfg.two_biases, fused_backward=cfg.fused_backward,
             time_major=True, context_is_data=context_is_data)
         coupling = AffineCoupling(cfg.pose_dim, network, cfg.cond_dim, cfg.scale_kind)
-    stack = Stack(Chain([ActNorm(cfg.pose_dim), LULinear(cfg.pose_dim), coupling], names=STEP_NAMES), cfg.flow_steps)
+    stack = glow(cfg.pose_dim, cfg.flow_steps, coupling=coupling)
     return Wavefront(stack, time_major=True, remat=cfg.remat) if cfg.schedule == "wavefront" else stack
 
 

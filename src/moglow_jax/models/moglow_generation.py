@@ -1,10 +1,10 @@
 """MoGlow's generative direction for one frame, laid out for speed (:class:`GenerationPlan`).
 
 The same maths as the flow's own one-frame generative pass (``moglow.generate_from_latent`` with ``plan=False``
-runs :meth:`moglow_jax.flows.Stack.forward_step`); a test pins the two equal, for every conditioner. What differs is the layout:
-the weights each flow step reads are copied out once per set of parameters, and at small batches every
-product that does not depend on the previous step's output is computed before the flow-step loop.
-Measurements: ``benchmarks/README.md`` (generation).
+runs :meth:`moglow_jax.flows.Stack.forward_step`); a test pins the two equal, for every conditioner. What differs
+is the layout: the weights each flow step reads are copied out once per set of parameters, and at small batches
+every product that does not depend on the previous step's output is computed before the flow-step loop.
+Measured against the plain path by ``benchmarks/variants.py``.
 """
 
 from __future__ import annotations

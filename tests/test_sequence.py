@@ -1,0 +1,130 @@
+"""The sequence contract (flows/sequence.py) for every conditioner: one-frame passes equal the whole-sequence ones,
+the log-determinants are the Jacobians' (float64), time-major and batch-major layouts agree, the wavefront equals
+the stack, and MoGlow runs a flow built from the library."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moglow_jax import flows
+from moglow_jax.flows import sequence
+from moglow_jax.flows.sequence_conditioners import WindowConv
+from moglow_jax.models import moglow as mg
+
+from .conftest import x64_context
+from .helpers import perturb
+
+D, C, T, B, K = 5, 3, 6, 2, 2
+CONDITIONERS = {
+    "lstm": lambda **kw: flows.LSTM(6, 2, **kw),
+    "lstm_plain": lambda **kw: flows.LSTM(6, 2, fused_backward=False, **kw),
+    "gru": lambda **kw: flows.GRU(6, 2, **kw),
+    "ff": lambda **kw: flows.FeedForward(6, **kw),
+    "tcn": lambda **kw: flows.TemporalConv(6, 2, **kw),
+    "gtcn": lambda **kw: flows.GatedTemporalConv(6, 2, **kw),
+    "mlp": lambda **kw: flows.MLP(out_dim=2 * (D - D // 2), hidden=(6,)),  # per-frame (stateless)
+}
+
+
+def build(name: str, time_major: bool = False) -> flows.Stack:
+    kw = {} if name == "mlp" else {"time_major": time_major}
+    coupling = flows.AffineCoupling(D, CONDITIONERS[name](**kw), C)
+    return flows.glow(D, K, coupling=coupling)
+
+
+def data(dtype=jnp.float32):
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    return jax.random.normal(k1, (B, T, D), dtype), jax.random.normal(k2, (B, T, C), dtype)
+
+
+def params_for(flow, x, c):
+    return perturb(flow.init(jax.random.PRNGKey(1), x, c), jax.random.PRNGKey(2), 0.3)
+
+
+@pytest.mark.parametrize("name", sorted(CONDITIONERS))
+def test_one_frame_passes_equal_the_whole_sequence(name):
+    flow = build(name)
+    x, c = data()
+    params = params_for(flow, x, c)
+    z, log_det = jax.jit(flow.inverse)(params, x, c)
+    assert z.shape == x.shape and log_det.shape == (B, T)
+    inverse_step = jax.jit(lambda s, x_t, c_t: sequence.inverse_step(flow, params, s, x_t, c_t))
+    forward_step = jax.jit(lambda s, z_t, c_t: sequence.forward_step(flow, params, s, z_t, c_t))
+    state = sequence.init_state(flow, params, (B,), x.dtype)
+    for t in range(T):
+        z_t, ld_t, after = inverse_step(state, x[:, t], c[:, t])
+        np.testing.assert_allclose(z_t, z[:, t], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(ld_t, log_det[:, t], rtol=1e-4, atol=1e-5)
+        x_t, ld_back, after_back = forward_step(state, z_t, c[:, t])  # inverts the step, same next state
+        np.testing.assert_allclose(x_t, x[:, t], rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(ld_back, -ld_t, rtol=1e-4, atol=1e-5)
+        for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(after_back)):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+        state = after
+    x_back, ld_fwd = jax.jit(flow.forward)(params, z, c)
+    np.testing.assert_allclose(x_back, x, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(ld_fwd, -log_det, rtol=1e-4, atol=1e-5)
+    if name != "mlp":  # the same flow reading (T, batch, D): the same numbers
+        tm = build(name, time_major=True)
+        z_tm, ld_tm = jax.jit(tm.inverse)(params, jnp.swapaxes(x, 0, 1), jnp.swapaxes(c, 0, 1))
+        np.testing.assert_allclose(jnp.swapaxes(z_tm, 0, 1), z, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(jnp.swapaxes(ld_tm, 0, 1), log_det, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(CONDITIONERS))
+def test_the_sequence_log_det_is_the_causal_jacobian(name):
+    """The whole map x (T*D) -> z (T*D) of one sequence has a block lower-triangular Jacobian (frame t sees frames
+    <= t only), whose log|det| is the sum of the per-frame log-determinants (float64, jax.jacrev: the fused LSTM has
+    no forward-mode rule)."""
+    with x64_context():
+        flow = build(name)
+        x, c = data(jnp.float64)
+        params = params_for(flow, x, c)
+        f = lambda v: flow.inverse(params, v.reshape(1, T, D), c[:1])[0].reshape(T * D)
+        jac = np.asarray(jax.jacrev(f)(x[0].reshape(T * D)))
+        upper = np.triu(np.ones((T, T)), 1).astype(bool).repeat(D, 0).repeat(D, 1)
+        np.testing.assert_array_equal(jac[upper], 0.0)  # no frame depends on a later one
+        sign, logdet = np.linalg.slogdet(jac)
+        assert sign != 0
+        np.testing.assert_allclose(logdet, float(jnp.sum(flow.inverse(params, x[:1], c[:1])[1])), rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["gtcn", "mlp"])
+def test_the_wavefront_equals_the_stack(name):
+    flow = build(name)
+    wave = flows.Wavefront(flow)
+    x, c = data()
+    params = params_for(flow, x, c)
+    loss = lambda f: jax.jit(jax.value_and_grad(lambda p: jnp.mean(f.inverse(p, x, c)[0] ** 2 + f.inverse(p, x, c)[1])))
+    (a, ga), (b, gb) = loss(flow)(params), loss(wave)(params)
+    np.testing.assert_allclose(a, b, rtol=1e-5)
+    for u, v in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(u, v, rtol=1e-4, atol=1e-6)
+
+
+def test_a_whole_window_conditioner_has_no_one_frame_pass():
+    coupling = flows.AffineCoupling(D, WindowConv(4), C)
+    x, c = data()
+    params = coupling.init(jax.random.PRNGKey(0), x, c)
+    assert coupling.inverse(params, x, c)[0].shape == x.shape
+    with pytest.raises(ValueError, match="no one-frame pass"):
+        coupling.init_state(params, (B,), x.dtype)
+
+
+def test_moglow_runs_a_flow_with_another_conditioner_and_names_a_wrong_layout():
+    cfg = mg.MoGlowConfig(pose_dim=D, control_dim=C, tau=2, flow_steps=K, hidden=6, dropout=0.0)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(3))
+    poses, controls = jax.random.normal(k1, (B, 9, D)), jax.random.normal(k2, (B, 9, C))
+    flow = mg.flow(cfg, coupling=flows.AffineCoupling(D, flows.GRU(6, 1, time_major=True), cfg.cond_dim, "exp"))
+    params = perturb(mg.init(cfg, jax.random.PRNGKey(4), poses, controls, flow=flow), jax.random.PRNGKey(5))
+    scanned = mg.frame_log_likelihood(cfg, params, poses, controls, flow=flow)
+    state = mg.initial_state(cfg, poses[:, :2], controls[:, :2], flow=flow)
+    for t in range(2, 9):
+        lp, _, state = mg.log_prob_step(cfg, params, state, poses[:, t], controls[:, t], flow=flow)
+        np.testing.assert_allclose(lp, scanned[:, t - 2], rtol=1e-4, atol=1e-4)
+    batch_major = mg.flow(cfg, coupling=flows.AffineCoupling(D, flows.GRU(6, 1), cfg.cond_dim))
+    with pytest.raises(ValueError, match="time_major=True"):
+        mg.nll(cfg, params, poses, controls, flow=batch_major)
