@@ -3,9 +3,8 @@
     git worktree add /tmp/base <commit>
     python benchmarks/same_results.py --baseline-src /tmp/base/src --out benchmarks/results/same_results.json
 
-For MoGlow (LSTM with one and two biases, GRU, feed-forward, both convolutions, lookahead with a global vector,
-the wavefront schedule), the fixed-length model and both LSTM baselines, each tree computes, in its own
-interpreter, from the same parameters (made by the baseline from fixed seeds, and converted to this tree's layout
+For MoGlow (LSTM with one and two biases, GRU, feed-forward, both convolutions, lookahead with a global vector),
+the fixed-length model and both LSTM baselines, each tree computes, in its own interpreter, from the same parameters (made by the baseline from fixed seeds, and converted to this tree's layout
 by the model's ``upgrade_params``): the NLL, the latents (``encode``) and a sampled rollout.
 The report gives the largest absolute difference of each (the LSTM baselines in float32: their sampler had no
 float64 path before this tree). Configurations use the model-setting names of this
@@ -62,7 +61,7 @@ def data(key, b, n, d, c):
 variants = {
     "lstm": dict(), "lstm_one_bias": dict(two_biases=False), "gru": dict(network="gru"), "ff": dict(network="ff"),
     "tcn": dict(network="tcn", num_layers=3), "gtcn": dict(network="gtcn", num_layers=3),
-    "lookahead_global": dict(lookahead=2, global_dim=4), "wavefront": dict(schedule="wavefront"),
+    "lookahead_global": dict(lookahead=2, global_dim=4),
 }
 for name, kw in variants.items():
     try:

@@ -1,7 +1,6 @@
 """Each speed variant against the plain path it replaces, paired in one process (alternating calls, ABBA...):
 
 * ``fused_backward``: the LSTM's hand-written backward pass against autodiff, on the training gradient;
-* ``schedule=wavefront`` (``flows.Wavefront``) against the sequential stack, on the training gradient;
 * the generation plan (``moglow_generation``) against the flow's own ``forward_step``, on a compiled rollout.
 
     python benchmarks/variants.py --preset small --batch 32 --pairs 16 --out benchmarks/results/variants_small.json
@@ -75,7 +74,6 @@ def main() -> None:
 
     variants = {
         "fused_backward": (gradient(cfg), gradient(replace(cfg, fused_backward=False))),
-        "wavefront": (gradient(replace(cfg, schedule="wavefront")), gradient(cfg)),
         "generation_plan": (rollout(True), rollout(False)),
     }
     report = {}

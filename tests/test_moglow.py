@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from moglow_jax.flows import LULinear
 from moglow_jax.models import moglow as mg
 from moglow_jax.models import moglow_generation
 
@@ -156,7 +157,7 @@ def test_fresh_model_nll_by_hand(kind):
         s, m2 = 1.0, 1.0
     else:
         s = 1.0 / (1.0 + math.exp(-2.0)) + 1e-6
-        w = np.asarray(mg.LULinear(6).weight(jax.tree_util.tree_map(lambda a: a[0], params["linear"])), np.float64)
+        w = np.asarray(LULinear(6).weight(jax.tree_util.tree_map(lambda a: a[0], params["linear"])), np.float64)
         y = ((x - x.mean(0)) / (x.std(0) + 1e-6)) @ w.T
         y[:, 3:] *= s
         m2 = np.mean(y**2)
@@ -216,21 +217,6 @@ def test_bad_inputs_raise_clear_errors():
         mg.nll(cfg, params, poses, controls, jnp.zeros((2, 3)))
     with pytest.raises(ValueError, match="unknown MoGlow preset"):
         mg.preset("huge")
-
-
-@pytest.mark.parametrize("network", ["lstm", "gru"])
-def test_wavefront_schedule_equals_sequential(network):
-    """The optimised training schedule computes exactly the sequential one (values and gradients)."""
-    cfg = replace(TINY, network=network, flow_steps=4, schedule="wavefront")
-    params, poses, controls, _ = make(cfg, frames=14)
-    seq = replace(cfg, schedule="sequential")
-    f = lambda c: jax.jit(jax.value_and_grad(lambda p: mg.nll(c, p, poses, controls, dropout_key=jax.random.PRNGKey(1))))(params)
-    (a, ga), (b, gb) = f(cfg), f(seq)
-    np.testing.assert_allclose(a, b, rtol=1e-6)
-    for x, y in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
-        np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-6)
-    np.testing.assert_allclose(mg.encode(cfg, params, poses, controls), mg.encode(seq, params, poses, controls), rtol=1e-5,
-                               atol=1e-5)
 
 
 def _f64(tree):

@@ -1,6 +1,6 @@
 """The sequence contract (flows/sequence.py) for every conditioner: one-frame passes equal the whole-sequence ones,
-the log-determinants are the Jacobians' (float64), time-major and batch-major layouts agree, the wavefront equals
-the stack, and MoGlow runs a flow built from the library."""
+the log-determinants are the Jacobians' (float64), time-major and batch-major layouts agree, and MoGlow runs a flow
+built from the library."""
 
 from __future__ import annotations
 
@@ -90,19 +90,6 @@ def test_the_sequence_log_det_is_the_causal_jacobian(name):
         sign, logdet = np.linalg.slogdet(jac)
         assert sign != 0
         np.testing.assert_allclose(logdet, float(jnp.sum(flow.inverse(params, x[:1], c[:1])[1])), rtol=1e-10, atol=1e-10)
-
-
-@pytest.mark.parametrize("name", ["gtcn", "mlp"])
-def test_the_wavefront_equals_the_stack(name):
-    flow = build(name)
-    wave = flows.Wavefront(flow)
-    x, c = data()
-    params = params_for(flow, x, c)
-    loss = lambda f: jax.jit(jax.value_and_grad(lambda p: jnp.mean(f.inverse(p, x, c)[0] ** 2 + f.inverse(p, x, c)[1])))
-    (a, ga), (b, gb) = loss(flow)(params), loss(wave)(params)
-    np.testing.assert_allclose(a, b, rtol=1e-5)
-    for u, v in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
-        np.testing.assert_allclose(u, v, rtol=1e-4, atol=1e-6)
 
 
 def test_a_whole_window_conditioner_has_no_one_frame_pass():

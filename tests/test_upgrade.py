@@ -12,6 +12,7 @@ import pytest
 
 from moglow_jax.models import fixed_glow as fg
 from moglow_jax.models import moglow as mg
+from moglow_jax.runs.config import TrainConfig
 
 from .conftest import x64_context
 
@@ -22,7 +23,7 @@ SAVED = pickle.loads((Path(__file__).parent / "data" / "parameters_before_flows.
 def test_moglow_parameters_of_the_earlier_layout_give_the_same_results(name):
     saved = SAVED[name]
     with x64_context():
-        cfg = mg.MoGlowConfig(**saved["config"])
+        cfg = TrainConfig.from_dict({"model_type": "moglow", "model": saved["config"]}).model  # as config.json loads
         params = mg.upgrade_params(jax.tree_util.tree_map(jax.numpy.asarray, saved["params"]))
         assert set(params) == set(mg.STEP_NAMES) and mg.upgrade_params(params) is params
         poses, controls = saved["poses"], saved["controls"]
@@ -35,7 +36,7 @@ def test_moglow_parameters_of_the_earlier_layout_give_the_same_results(name):
 def test_fixed_length_parameters_of_the_earlier_layout_give_the_same_results():
     saved = SAVED["fixed"]
     with x64_context():
-        cfg = fg.FixedGlowConfig(**saved["config"])
+        cfg = TrainConfig.from_dict({"model_type": "fixed", "model": saved["config"]}).model
         params = fg.upgrade_params(jax.tree_util.tree_map(jax.numpy.asarray, saved["params"]))
         np.testing.assert_allclose(float(fg.nll(cfg, params, saved["poses"], saved["controls"])), saved["nll"], rtol=1e-12)
         got = fg.sample(cfg, params, jax.random.PRNGKey(3), saved["controls"], 0.8)

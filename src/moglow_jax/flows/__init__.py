@@ -15,14 +15,13 @@ from .linear import FullLinear, LULinear
 from .permute import Permute
 from .sequence import SequenceBijector
 from .sequence_conditioners import GRU, LSTM, FeedForward, GatedTemporalConv, TemporalConv
-from .wavefront import Wavefront
 
 _LAZY = {"MLP": "conditioners", "as_distribution": "distrax_interop", "to_distrax": "distrax_interop"}
 
 __all__ = [
     "ActNorm", "AffineCoupling", "Bijector", "Chain", "FROZEN_KEYS", "FeedForward", "FullLinear", "GRU",
     "GatedTemporalConv", "Invert", "LSTM", "LULinear", "MLP", "Permute", "SequenceBijector", "Stack", "TemporalConv",
-    "Wavefront", "as_distribution", "coupling_scale", "glow", "glow_step", "log_prob", "sequence",
+    "as_distribution", "coupling_scale", "glow", "glow_step", "log_prob", "sequence",
     "standard_normal_log_prob", "to_distrax", "trainable_mask",
 ]
 

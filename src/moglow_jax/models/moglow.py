@@ -20,9 +20,9 @@ Windows: ``poses`` and ``controls`` of ``N`` frames predict frames ``tau .. N - 
 The flow sees sequences time-major, ``(T, batch, D)`` (its recurrences loop over the leading axis, with no
 transposes); a custom flow's sequence conditioners are built with ``time_major=True``.
 
-Speed variants live beside the plain maths, switchable and pinned equal by tests: the wavefront training
-schedule (:class:`moglow_jax.flows.Wavefront`, ``schedule``), the LSTM's hand-written backward pass
-(``fused_backward``) and the generation plan (:mod:`.moglow_generation`, ``plan`` of :func:`generate_from_latent`).
+Speed variants live beside the plain maths, switchable and pinned equal by tests: the LSTM's hand-written backward
+pass (``fused_backward``) and the generation plan (:mod:`.moglow_generation`, ``plan`` of
+:func:`generate_from_latent`); ``benchmarks/variants.py`` measures each against its plain path.
 
 Units: whatever the data pipeline gives (normalised features); see :mod:`moglow_jax.data`.
 """
@@ -41,7 +41,6 @@ from ..flows import sequence_conditioners
 from ..flows.base import standard_normal_log_prob
 from ..flows.coupling import AffineCoupling
 from ..flows.glow import STEP_NAMES, glow
-from ..flows.wavefront import Wavefront
 from . import moglow_generation, windows
 from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
 from .windows import conditioning, dropout_mask
@@ -59,8 +58,7 @@ Array = jax.Array
 
 def flow(cfg: MoGlowConfig, coupling=None, context_is_data: bool = False):
     """The per-frame flow: ``K`` steps of ``Chain([ActNorm, LULinear, coupling])`` (:func:`moglow_jax.flows.glow`,
-    members named :data:`STEP_NAMES`), scanned over the steps, with the wavefront schedule when ``cfg.schedule``
-    asks for it.
+    members named :data:`STEP_NAMES`), scanned over the steps.
 
     ``coupling``: None for an affine coupling with ``cfg``'s conditioner (``network``, ``hidden``,
     ``num_layers``, ...), or any bijector of dim ``pose_dim`` taking the ``cond_dim`` context (for instance
@@ -72,8 +70,7 @@ def flow(cfg: MoGlowConfig, coupling=None, context_is_data: bool = False):
             cfg.network, cfg.hidden, cfg.num_layers, two_biases=cfg.two_biases, fused_backward=cfg.fused_backward,
             time_major=True, context_is_data=context_is_data)
         coupling = AffineCoupling(cfg.pose_dim, network, cfg.cond_dim, cfg.scale_kind)
-    stack = glow(cfg.pose_dim, cfg.flow_steps, coupling=coupling)
-    return Wavefront(stack, time_major=True, remat=cfg.remat) if cfg.schedule == "wavefront" else stack
+    return glow(cfg.pose_dim, cfg.flow_steps, coupling=coupling)
 
 
 def _members(bijector):

@@ -29,13 +29,6 @@ class MoGlowConfig:
     two_biases: bool = True
     scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
     global_dim: int = 0
-    #: How training evaluates a window: ``sequential`` (default) scans the K steps and, inside each, the
-    #: time; ``wavefront`` (:class:`moglow_jax.flows.Wavefront`) runs one loop of ``T + K - 1`` iterations in which every
-    #: flow step advances one frame at once. Both compute the same function (a test pins it).
-    schedule: Literal["wavefront", "sequential"] = "sequential"
-    #: Rematerialise the wavefront body in the backward pass, saving only matrix-product outputs
-    #: (``jax.checkpoint`` with ``dots_saveable``): less memory for a little recomputed elementwise work.
-    remat: bool = False
     #: LSTM only: reverse-mode derivatives from the hand-written backward pass (:func:`flows.recurrent.lstm_layer`,
     #: :func:`recurrent.project`); the same derivatives as autodiff to float rounding. It has no forward-mode
     #: rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
@@ -55,8 +48,6 @@ class MoGlowConfig:
             raise ValueError(f"MoGlowConfig.scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
         if self.pose_dim < 2:
             raise ValueError(f"MoGlowConfig.pose_dim must be >= 2 (a coupling passes half of it through), got {self.pose_dim}")
-        if self.schedule not in ("wavefront", "sequential"):
-            raise ValueError(f"MoGlowConfig.schedule must be 'wavefront' or 'sequential', got {self.schedule!r}")
 
     @property
     def split(self) -> int:

@@ -16,6 +16,10 @@ from ..models import moglow, registry
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
 RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
+#: Model settings removed since older runs were saved (``config.json`` still loads): every value they could take
+#: computed the same function as the one left (``schedule``: the wavefront training schedule, which measured 2x
+#: slower than the sequential one, ``benchmarks/results/variants_small.json``; ``remat``: its memory option).
+REMOVED_MODEL_KEYS = frozenset({"schedule", "remat"})
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
         model_cls = registry.config_class(d.get("model_type", "moglow"))
-        model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items()}
+        model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items() if k not in REMOVED_MODEL_KEYS}
         # Settings added since a run was saved take the value the run was trained with, not today's default.
         d["model"] = model_cls(**{**getattr(model_cls, "LEGACY", {}), **model})
         return cls(**d)
