@@ -4,11 +4,12 @@
     python benchmarks/same_results.py --baseline-src /tmp/base/src --out benchmarks/results/same_results.json
 
 For MoGlow (LSTM with one and two biases, GRU, feed-forward, both convolutions, lookahead with a global vector),
-the fixed-length model and both LSTM baselines, each tree computes, in its own interpreter, from the same parameters (made by the baseline from fixed seeds, and converted to this tree's layout
-by the model's ``upgrade_params``): the NLL, the latents (``encode``) and a sampled rollout.
-The report gives the largest absolute difference of each (the LSTM baselines in float32: their sampler had no
-float64 path before this tree). Configurations use the model-setting names of this
-tree; ``flow_steps`` is passed to an older checkout as ``num_steps`` when it has no ``flow_steps``.
+the fixed-length model and both LSTM baselines, each tree computes, in its own interpreter, from the same
+parameters (made by the baseline from fixed seeds, converted to this tree's layout by the model's
+``upgrade_params``): the NLL, the latents (``encode``) and a sampled rollout. The report gives the largest absolute
+difference of each (the LSTM baselines in float32: their sampler had no float64 path in older trees).
+Configurations use the model-setting names of this tree; ``flow_steps`` is passed to an older checkout as
+``num_steps`` when it has no ``flow_steps``.
 """
 
 from __future__ import annotations
