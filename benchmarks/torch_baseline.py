@@ -44,6 +44,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def by_layer(params) -> dict:
+    """A MoGlow parameter (or gradient) tree as ``actnorm``, ``linear``, ``net`` and ``out``, the names the
+    PyTorch modules below are filled from."""
+    return {"actnorm": params["actnorm"], "linear": params["linear"], **params["coupling"]["conditioner"]}
+
 def _torch_model(cfg, jax_params):
     """A ``torch.nn.Module`` with the JAX model's parameters (copied), and its ``nll(poses, controls, keep)``."""
     import numpy as np
@@ -53,6 +58,7 @@ def _torch_model(cfg, jax_params):
     class Step(nn.Module):
         def __init__(self, p):
             super().__init__()
+            p = by_layer(p)
             t = lambda a: torch.from_numpy(np.array(a, dtype=np.float32))
             d = cfg.pose_dim
             self.an_bias, self.an_logs = nn.Parameter(t(p["actnorm"]["bias"])), nn.Parameter(t(p["actnorm"]["logs"]))
@@ -134,6 +140,7 @@ def check_same_function(cfg, model, jax_params, poses, controls, keep, rtol: flo
                        torch.from_numpy(np.asarray(keep, np.float32)))
     loss_t.backward()
     pairs = {"loss": (float(loss_j), loss_t.item())}
+    g = by_layer(g)
     last = cfg.num_layers - 1
     for k in (0, cfg.flow_steps - 1):
         s = model.steps[k]
@@ -177,7 +184,8 @@ def child(args) -> dict:
     t_frames = args.frames
     poses, controls, params = harness.random_model(cfg, args.batch, args.frames)
     # Non-zero output layers, so that every gradient the check compares is non-zero.
-    params["out"]["w"] = 0.01 * jax.random.normal(jax.random.PRNGKey(2), params["out"]["w"].shape)
+    out_layer = params["coupling"]["conditioner"]["out"]
+    out_layer["w"] = 0.01 * jax.random.normal(jax.random.PRNGKey(2), out_layer["w"].shape)
     model = _torch_model(cfg, params)
     out = {"config": cfg.to_dict(), "batch": args.batch, "frames": args.frames, "only": args.only,
            "torch_version": torch.__version__, "torch_threads": torch.get_num_threads(),
@@ -260,7 +268,7 @@ def conditioner_timers(cfg, jax_params, model, batch: int, frames: int, only: st
 
     from moglow_jax.flows import recurrent
 
-    net = _index(jax_params["net"], 0)
+    net = _index(by_layer(jax_params)["net"], 0)
     x = jax.random.normal(jax.random.PRNGKey(7), (frames, batch, cfg.split + cfg.cond_dim))
     z_a, cond = x[..., : cfg.split], x[..., cfg.split :]
 
