@@ -1,5 +1,7 @@
 """Test helpers shared by several test modules."""
 
+import os
+
 import jax
 import numpy as np
 
@@ -23,3 +25,18 @@ def perturb(params, key, scale=0.1):
         s = scale / np.sqrt(leaf.shape[-1]) if names & {"lower", "upper"} else scale
         out.append(leaf + s * jax.random.normal(k, leaf.shape, leaf.dtype))
     return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def child_xla_flags() -> str:
+    """The XLA flags a test's subprocess gets: this process's (``scripts/test`` sets cheaper compile settings),
+    without a forced host device count (the subprocess chooses its own devices)."""
+    return " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                    if not f.startswith("--xla_force_host_platform_device_count"))
+
+
+def child_env(**extra) -> dict:
+    """A minimal environment for a test's subprocess: the system PATH, :func:`child_xla_flags` and the run's XLA
+    compilation cache (``scripts/test`` sets one), plus ``extra``."""
+    cache = {k: os.environ[k] for k in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+             if k in os.environ}
+    return {"PATH": "/usr/bin:/bin", "XLA_FLAGS": child_xla_flags(), **cache, **extra}

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+from .helpers import child_env
+
 
 def test_cpu_split_before_and_after_the_backends_start():
     code = (
@@ -12,7 +14,7 @@ def test_cpu_split_before_and_after_the_backends_start():
         "jnp.zeros(1)\n"
         "print(devices.backends_initialized(), devices.split_cpu_into_devices(3), len(jax.devices()))\n"
     )
-    env = {"PATH": "/usr/bin:/bin", "XLA_FLAGS": "", "JAX_PLATFORMS": "cpu"}
+    env = child_env(JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout.split()
     # The private query (the one place that reads jax._src) still exists in this JAX version: False, then True.
     assert out == ["False", "2", "2", "True", "0", "2"]

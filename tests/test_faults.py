@@ -17,6 +17,8 @@ import pytest
 from moglow_jax.runs import Run, RunError, build_config
 from moglow_jax.training import trainer
 
+from .helpers import child_env
+
 QUICK = ["steps=8", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "flow_steps=2", "val_every=100",
          "val_windows=8", "checkpoint_every=2", "log_every=1", "warmup=3", "keep_checkpoints=4"]
 SRC = str(Path(__file__).resolve().parents[1] / "src")
@@ -27,6 +29,7 @@ KILLED_DURING_WRITE = r"""
 import os, signal, sys, threading, time
 from moglow_jax.runs import build_config
 from moglow_jax.training import trainer
+
 original = trainer._Checkpointer.save
 def save(self, step, state):
     if step == 6:
@@ -57,7 +60,7 @@ def reference(data_dir, tmp_path_factory, feature_cache):
 def test_kill_during_a_checkpoint_write_then_resume_exactly(data_dir, reference, tmp_path):
     ref, cache = reference
     run = tmp_path / "killed"
-    env = {"PYTHONPATH": SRC, "MOGLOW_CACHE": str(cache), "PATH": "/usr/bin:/bin", "XLA_FLAGS": ""}
+    env = child_env(PYTHONPATH=SRC, MOGLOW_CACHE=str(cache))
     proc = subprocess.run([sys.executable, "-c", KILLED_DURING_WRITE, str(run), str(data_dir), *QUICK], env=env,
                           capture_output=True, text=True)
     assert proc.returncode == -9, proc.stderr[-2000:]

@@ -51,7 +51,9 @@ VARIANTS = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(VARIANTS))
+# Every conditioner's one-frame passes equal its whole-sequence pass (test_sequence.py); here the model's windows,
+# conditioning and state handling on top of them.
+@pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past"])
 def test_scanned_nll_equals_streaming_evaluation(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg)

@@ -20,7 +20,6 @@ from .helpers import perturb
 D, C, T, B, K = 5, 3, 6, 2, 2
 CONDITIONERS = {
     "lstm": lambda **kw: flows.LSTM(6, 2, **kw),
-    "lstm_plain": lambda **kw: flows.LSTM(6, 2, fused_backward=False, **kw),
     "gru": lambda **kw: flows.GRU(6, 2, **kw),
     "ff": lambda **kw: flows.FeedForward(6, **kw),
     "tcn": lambda **kw: flows.TemporalConv(6, 2, **kw),

@@ -19,6 +19,8 @@ from moglow_jax.training import trainer
 from moglow_jax.training.optim import noam_schedule
 from moglow_jax.training.steps import make_train_step
 
+from .helpers import child_xla_flags
+
 QUICK = ["steps=6", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "flow_steps=2", "val_every=3",
          "val_windows=8", "checkpoint_every=2", "log_every=1", "warmup=3"]
 HERE = Path(__file__).resolve().parent
@@ -116,13 +118,13 @@ def _compare(a, b, rtol):
 def single_device_run(data_dir, cache, tmp_path_factory):
     """The QUICK run on one device in its own process: the reference of both parallel tests (trained once)."""
     path = tmp_path_factory.mktemp("single")
-    _finish(_worker([str(path / "run"), str(path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": ""}))
+    _finish(_worker([str(path / "run"), str(path / "one.npz"), str(data_dir), *QUICK], {"XLA_FLAGS": child_xla_flags()}))
     return path / "one.npz"
 
 
 def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, tmp_path, single_device_run):
     multi = _worker([str(tmp_path / "r4"), str(tmp_path / "four.npz"), str(data_dir), *QUICK],
-                    {"XLA_FLAGS": "", "MOGLOW_TEST_CPU_DEVICES": "4"})  # trainer.split_cpu_into_devices(4)
+                    {"XLA_FLAGS": child_xla_flags(), "MOGLOW_TEST_CPU_DEVICES": "4"})  # trainer.split_cpu_into_devices(4)
     _finish(multi)
     assert int(np.load(tmp_path / "four.npz")["devices"]) == 4
     _compare(single_device_run, tmp_path / "four.npz", 2e-4)
@@ -155,7 +157,7 @@ def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path, single_
         port = s.getsockname()[1]
     procs = [
         _worker([str(tmp_path / "m"), str(tmp_path / "two.npz"), str(data_dir), *QUICK],
-                {"XLA_FLAGS": "", "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+                {"XLA_FLAGS": child_xla_flags(), "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
                  "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(i)})
         for i in range(2)
     ]

@@ -21,6 +21,12 @@ Shapes: ``x`` and ``z`` are ``batch_shape + (dim,)``; ``context`` is ``batch_sha
 (or broadcastable to it); ``log_det`` is ``batch_shape``. Bad shapes or dtypes raise ``ValueError``
 naming the layer and the expected shape, at trace time.
 
+Sequences (:mod:`moglow_jax.flows.sequence`): with ``x`` of shape ``batch_shape + (T, dim)`` and a context
+``batch_shape + (T, context_dim)``, ``forward`` and ``inverse`` are whole-sequence passes with a per-frame
+``log_det`` of shape ``batch_shape + (T,)``; a bijector whose conditioner carries state over time adds
+``init_state``, ``inverse_step`` and ``forward_step`` (one frame, explicit state). Stateless bijectors are
+sequence bijectors as they are.
+
 Frozen parameters: a few layers carry non-trainable arrays in their pytree (the LU layer's
 permutation matrix and signs). They are float arrays wrapped in ``lax.stop_gradient`` inside the layer,
 so their gradient is exactly zero and Adam leaves them unchanged; their names are in

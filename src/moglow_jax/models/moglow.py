@@ -207,10 +207,20 @@ def _stream_state(f, history: windows.History) -> StreamState:
     return StreamState(f.init_state(None, history.poses.shape[:1], history.poses.dtype), *history)
 
 
-@functools.lru_cache(maxsize=64)
-def _fresh_state(f, batch: int, dtype) -> jax.ShapeDtypeStruct:
-    """The shapes of a fresh rollout state, traced once per flow and batch (the check runs on every frame)."""
+def _fresh_state_uncached(f, batch: int, dtype):
     return jax.eval_shape(lambda: f.init_state(None, (batch,), dtype))
+
+
+_fresh_state_cached = functools.lru_cache(maxsize=64)(_fresh_state_uncached)
+
+
+def _fresh_state(f, batch: int, dtype):
+    """The shapes of a fresh rollout state, traced once per flow and batch (the check runs on every frame); a flow
+    that cannot be hashed (a conditioner holding arrays) is traced every time."""
+    try:
+        return _fresh_state_cached(f, batch, dtype)
+    except TypeError:
+        return _fresh_state_uncached(f, batch, dtype)
 
 
 def _check_state(cfg: MoGlowConfig, f, state) -> None:
