@@ -43,6 +43,19 @@ def test_fixed_length_parameters_of_the_earlier_layout_give_the_same_results():
         np.testing.assert_allclose(got, saved["sample"], rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("name", ["moglow_lstm", "moglow_gtcn", "fixed"])
+def test_the_same_seed_initialises_the_same_parameters_as_before(name):
+    saved = SAVED[name]
+    model = fg if name == "fixed" else mg
+    with x64_context():
+        cfg = TrainConfig.from_dict({"model_type": "fixed" if name == "fixed" else "moglow", "model": saved["config"]}).model
+        fresh = model.init(cfg, jax.random.PRNGKey(0), saved["poses"], saved["controls"], dtype=jax.numpy.float64)
+        before = model.upgrade_params(saved["init"])
+        assert jax.tree_util.tree_structure(fresh) == jax.tree_util.tree_structure(before)
+        for a, b in zip(jax.tree_util.tree_leaves(fresh), jax.tree_util.tree_leaves(before)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
 def test_a_run_saved_in_the_earlier_layout_loads_converted_and_refuses_to_resume(tmp_path):
     import orbax.checkpoint as ocp
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,8 @@ class ActNorm:
 
     dim: int
     eps: float = 1e-6
+
+    needs_key: ClassVar[bool] = False  # initialised from the data alone
 
     def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
         del key, context

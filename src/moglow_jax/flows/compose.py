@@ -21,7 +21,8 @@ class Chain:
     * ``inverse`` (normalising) applies ``b_1.inverse`` first: the list reads in the data-to-latent
       order, so ``Chain([ActNorm, LULinear, AffineCoupling])`` is a Glow step as the paper draws it.
     * ``init`` initialises the members in the normalising order, feeding each the previous member's
-      output, so data-dependent layers see the data they will normalise.
+      output, so data-dependent layers see the data they will normalise. The key is split among the members
+      that use one (a member with ``needs_key = False``, such as ActNorm, gets None).
 
     ``params`` is a tuple with one entry per member, or a dict keyed by ``names`` when given
     (``Chain([ActNorm(d), LULinear(d), coupling], names=("actnorm", "linear", "coupling"))``).
@@ -54,8 +55,10 @@ class Chain:
     def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
         x = check_input("Chain.init", x, self.dim)
         params = []
-        for k, b in zip(jax.random.split(key, len(self.bijectors)), self.bijectors):
-            p = b.init(k, x, context)
+        keyed = [b for b in self.bijectors if getattr(b, "needs_key", True)]
+        keys = iter(jax.random.split(key, len(keyed)) if keyed else ())
+        for b in self.bijectors:
+            p = b.init(next(keys) if getattr(b, "needs_key", True) else None, x, context)
             x, _ = b.inverse(p, x, context)
             params.append(p)
         return self._pack(params)

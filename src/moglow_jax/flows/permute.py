@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +18,8 @@ class Permute:
     dim: int
     order: tuple[int, ...]
     _inverse_order: tuple[int, ...] = field(init=False, repr=False, compare=False)
+
+    needs_key: ClassVar[bool] = False
 
     def __post_init__(self):
         if sorted(self.order) != list(range(self.dim)):
