@@ -1,5 +1,5 @@
 """Parameters saved by the version before the models were composed from moglow_jax.flows load, converted, and give
-what that version computed from them (tests/data/make_parameters_before_flows.py wrote them, float64)."""
+what that version computed from them (tests/fixtures/make_parameters_before_flows.py wrote them, float64)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from moglow_jax.runs.config import TrainConfig
 
 from .conftest import x64_context
 
-SAVED = pickle.loads((Path(__file__).parent / "data" / "parameters_before_flows.pkl").read_bytes())
+SAVED = pickle.loads((Path(__file__).parent / "fixtures" / "parameters_before_flows.pkl").read_bytes())
 
 
 @pytest.mark.parametrize("name", ["moglow_lstm", "moglow_gtcn"])

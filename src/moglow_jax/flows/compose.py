@@ -55,10 +55,10 @@ class Chain:
     def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
         x = check_input("Chain.init", x, self.dim)
         params = []
-        keyed = [b for b in self.bijectors if getattr(b, "needs_key", True)]
-        keys = iter(jax.random.split(key, len(keyed)) if keyed else ())
-        for b in self.bijectors:
-            p = b.init(next(keys) if getattr(b, "needs_key", True) else None, x, context)
+        uses_key = [getattr(b, "needs_key", True) for b in self.bijectors]
+        keys = iter(jax.random.split(key, sum(uses_key)) if any(uses_key) else ())
+        for b, keyed in zip(self.bijectors, uses_key):
+            p = b.init(next(keys) if keyed else None, x, context)
             x, _ = b.inverse(p, x, context)
             params.append(p)
         return self._pack(params)

@@ -85,8 +85,7 @@ class RecurrentNetwork:
             flat = gx.reshape((-1,) + gx.shape[-2:])
         top = recurrent.run_sequence(self.kind, params["net"], flat, fused_backward=self.fused_backward,
                                      time_major=self.time_major)
-        out = top @ params["out"]["w"] + params["out"]["b"]
-        return out.reshape(gx.shape[:-1] + out.shape[-1:])
+        return self._output(params, top, gx.shape[:-1])
 
     def zero_state(self, batch_shape: tuple[int, ...], dtype=jnp.float32):
         """``(h, c)``, each ``(layers, prod(batch_shape), hidden)`` (see :func:`recurrent.zero_state`)."""
@@ -95,8 +94,13 @@ class RecurrentNetwork:
     def step(self, params: Params, state, inputs: Array, context: Array | None = None):
         gx = self.first_projection(params["net"], inputs, context)
         top, state = recurrent.run_step(self.kind, params["net"], gx.reshape(-1, gx.shape[-1]), state)
+        return self._output(params, top, gx.shape[:-1]), state
+
+    @staticmethod
+    def _output(params: Params, top: Array, lead: tuple[int, ...]) -> Array:
+        """The zero-initialised output layer on the top layer's activations, unfolded to the ``lead`` axes."""
         out = top @ params["out"]["w"] + params["out"]["b"]
-        return out.reshape(gx.shape[:-1] + out.shape[-1:]), state
+        return out.reshape(lead + out.shape[-1:])
 
 
 @dataclass(frozen=True)
@@ -149,7 +153,6 @@ def network(kind: str, hidden: int, layers: int = 2, **options) -> RecurrentNetw
 def is_sequence_conditioner(conditioner) -> bool:
     """True for a conditioner with the interface above (a Flax module is a per-frame conditioner)."""
     return all(hasattr(conditioner, name) for name in ("run_sequence", "zero_state", "step"))
-
 
 
 @dataclass(frozen=True)

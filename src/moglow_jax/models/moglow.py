@@ -78,7 +78,7 @@ def _members(bijector):
     yield bijector
     for child in (getattr(bijector, "bijectors", ()) or ()):
         yield from _members(child)
-    for name in ("step", "stack", "bijector"):
+    for name in ("step", "bijector"):
         if hasattr(bijector, name):
             yield from _members(getattr(bijector, name))
 
