@@ -45,17 +45,18 @@ def test_every_clip_of_every_split_matches_the_manifest(data_dir, manifest):
     assert seen == len(manifest) == 962
 
 
-def test_featurised_splits_cache_and_windows(data_dir, tmp_path, monkeypatch):
+def test_featurised_splits_cache_and_windows_in_the_legacy_features(data_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path))
-    clips = D.load_split("val", data_dir)
+    clips = D.load_split("val", data_dir, D.LEGACY_FEATURES)
     assert len(list(tmp_path.glob("features-*.npz"))) == 1
-    again = D.load_split("val", data_dir)
+    again = D.load_split("val", data_dir, D.LEGACY_FEATURES)
     for a, b in zip(clips, again):
         np.testing.assert_array_equal(a.features.poses, b.features.poses)
         np.testing.assert_array_equal(a.features.controls, b.features.controls)
+        assert a.features.contacts is None and b.features.contacts is None
         assert (a.name, a.content, a.style) == (b.name, b.content, b.style)
     # Other settings, other cache entry.
-    D.load_split("val", data_dir, D.FeatureSettings(fps=15.0))
+    D.load_split("val", data_dir, D.FeatureSettings(fps=15.0, root_sigma_s=0.0, contacts=False))
     assert len(list(tmp_path.glob("features-*.npz"))) == 2
 
     aug = D.augment(clips)
@@ -97,6 +98,33 @@ def test_featurised_splits_cache_and_windows(data_dir, tmp_path, monkeypatch):
     np.testing.assert_allclose(norm.unposes(jittered), x[:50], atol=1e-12)
     windows = D.WindowSampler.from_clips(aug, drop, window=40, batch_size=8, seed=3).batch(5)["poses"]
     np.testing.assert_array_equal(windows, b1["poses"][..., varying])  # and no jitter anywhere
+
+
+def test_contacts_are_cached_dequantised_in_windows_and_read_back(data_dir, tmp_path, monkeypatch):
+    """MoGlow's features: no constant feature (the hips sway around the smoothed root), four contact features that
+    survive the cache, carry Gaussian dequantisation noise of 0.1 (label units) in windows, and read back as the
+    labels at the 0.5 level."""
+    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path))
+    clips = D.load_split("val", data_dir)
+    cached = D.load_split("val", data_dir)
+    for a, b in zip(clips, cached):
+        np.testing.assert_array_equal(a.features.contacts, b.features.contacts)
+    aug = D.augment(clips)
+    norm = D.Normaliser.from_dict(D.Normaliser.fit(aug).to_dict())
+    assert norm.num_contacts == 4 and not norm.constant.any() and norm.feature_dim == 67
+    sampler = D.WindowSampler.from_clips(aug, norm, window=40, batch_size=64, seed=3)
+    batch = sampler.batch(5)["poses"]
+    assert batch.shape == (64, 40, 67)
+    raw = norm.unposes(batch)
+    labels = np.round(raw[..., 63:])
+    assert set(np.unique(labels)) == {0.0, 1.0}
+    np.testing.assert_allclose(np.std(raw[..., 63:] - labels), D.CONTACT_DEQUANTISATION, rtol=0.05)
+    # The joints carry no noise: the window equals the stored frames there.
+    start = np.random.default_rng([3, 5]).integers(0, sampler.num_windows, 64)[0]
+    np.testing.assert_array_equal(batch[0, :, :63], sampler.poses[sampler.starts[start] : sampler.starts[start] + 40, :63])
+    joints, contacts = norm.joints_and_contacts(batch)
+    assert joints.shape == (64, 40, 21, 3)
+    np.testing.assert_array_equal(contacts, labels)
 
 
 def test_sampler_memory_grows_with_frames_not_windows(data_dir, tmp_path, monkeypatch):

@@ -18,12 +18,16 @@ def clip(request, data_dir):
     bvh = read_bvh(data_dir / "ds2" / f"{request.param}.bvh.gz")
     skeleton = F.Skeleton.from_bvh(bvh)
     world = F.world_positions(bvh, skeleton, 20.0)
-    return F.featurise(world, skeleton, 20.0), world, bvh
+    return F.featurise(world, skeleton), world, bvh
 
 
 def test_shapes_units_and_conventions(clip):
     feats, world, bvh = clip
-    assert feats.poses.shape[1:] == (21, 3) and feats.pose_vectors().shape[1] == 63
+    assert feats.poses.shape[1:] == (21, 3) and feats.pose_vectors().shape[1] == 63 + 4
+    assert feats.contacts.shape == (feats.num_frames, 4) and set(np.unique(feats.contacts)) <= {0.0, 1.0}
+    joints, contacts = F.split_pose_vectors(feats.pose_vectors(), 4)
+    np.testing.assert_array_equal(joints, feats.poses)
+    np.testing.assert_array_equal(contacts, feats.contacts)
     assert feats.num_frames == int(np.floor((bvh.num_frames - 1) / bvh.fps * 20 + 1e-9)) + 1
     names = feats.skeleton.pose_joints
     # Metres: hips around hip height; left joints on +X of the local frame; the root moves forward.
@@ -48,7 +52,8 @@ def test_mirror_and_reverse_are_involutions(clip):
     feats, _, _ = clip
     for op in (F.mirror, F.time_reverse):
         twice = op(op(feats))
-        for a, b in [(twice.poses, feats.poses), (twice.root, feats.root), (twice.controls, feats.controls)]:
+        for a, b in [(twice.poses, feats.poses), (twice.root, feats.root), (twice.controls, feats.controls),
+                     (twice.contacts, feats.contacts)]:
             np.testing.assert_allclose(a, b, atol=1e-12)
     assert not np.allclose(F.mirror(feats).poses, feats.poses)
 
@@ -60,9 +65,10 @@ def test_mirrored_controls_equal_controls_recomputed_from_mirrored_trajectory(cl
     # And mirroring the world motion then featurising gives the same as mirroring the features.
     order = feats.skeleton.mirror_order()
     mirrored_world = world[:, order] * np.array([-1.0, 1.0, 1.0])
-    again = F.featurise(mirrored_world, feats.skeleton, 20.0)
+    again = F.featurise(mirrored_world, feats.skeleton)
     np.testing.assert_allclose(again.poses, m.poses, atol=1e-9)
     np.testing.assert_allclose(again.controls, m.controls, atol=1e-9)
+    np.testing.assert_array_equal(again.contacts, m.contacts)  # the left foot's contacts become the right's
     # The reconstruction of mirrored features is the mirrored world motion.
     np.testing.assert_allclose(F.reconstruct(m), mirrored_world, atol=1e-9)
 
@@ -90,14 +96,41 @@ def test_integrate_inverts_controls():
 
 
 def test_root_smoothing_keeps_reconstruction_and_removes_the_gait_from_the_controls(clip):
-    """With a smoothed root the features still reconstruct the motion exactly, the per-frame control no longer
-    oscillates with the steps (its frame-to-frame change shrinks), and the hips' sway moves into the pose."""
+    """With MoGlow's smoothed root (the default) the features still reconstruct the motion exactly, the per-frame
+    control no longer oscillates with the steps (its frame-to-frame change shrinks), and the hips' sway moves into
+    the pose."""
     _, world, bvh = clip
     skeleton = F.Skeleton.from_bvh(bvh)
-    plain = F.featurise(world, skeleton, 20.0)
-    smooth = F.featurise(world, skeleton, 20.0, root_smoothing_s=1.0)
+    plain = F.featurise(world, skeleton, F.FeatureSettings(root_sigma_s=0.0))
+    smooth = F.featurise(world, skeleton)
     np.testing.assert_allclose(F.reconstruct(smooth), world, atol=1e-9)
     wobble = lambda f: np.abs(np.diff(f.controls[:, :2], axis=0)).mean()
-    assert wobble(smooth) < 0.7 * wobble(plain)  # runs: 0.54x; walks far less
+    assert wobble(smooth) < 0.7 * wobble(plain)  # a 3 s run: 0.63x; walks less
     hips = skeleton.pose_joints.index("Hips")
     assert np.abs(plain.poses[:, hips, [0, 2]]).max() < 1e-9 < np.abs(smooth.poses[:, hips, [0, 2]]).max()
+
+
+def test_contacts_follow_their_definition_on_real_clips(clip):
+    """Each contact is recomputed here from the world positions by the documented rule (height below the joint's
+    threshold, horizontal speed by central differences below 0.25 m/s), and planted toes are common in walks."""
+    feats, world, _ = clip
+    names = feats.skeleton.pose_joints
+    for k, joint in enumerate(F.CONTACT_JOINTS):
+        p = world[:, names.index(joint)]
+        v = np.zeros(len(p))
+        v[1:-1] = np.hypot(p[2:, 0] - p[:-2, 0], p[2:, 2] - p[:-2, 2]) / 2 * feats.fps
+        v[0], v[-1] = np.hypot(*(p[1] - p[0])[[0, 2]]) * feats.fps, np.hypot(*(p[-1] - p[-2])[[0, 2]]) * feats.fps
+        limit = 0.14 if joint.startswith("Foot") else 0.065
+        np.testing.assert_array_equal(feats.contacts[:, k], ((p[:, 1] < limit) & (v < 0.25)).astype(float))
+    toes, speed = feats.contacts[:, [1, 3]].mean(), feats.controls[:, 1].mean() * feats.fps
+    assert 0.3 < toes < 0.75 if speed < 1.8 else toes < 0.5, (toes, speed)  # walking: about half; running: less
+
+
+def test_legacy_features_are_the_previous_representation(clip):
+    """Runs saved before MoGlow's smoothing and the contacts read the features they were trained on: the hips'
+    own projection as the root (its local x and z are zero) and 63 pose features."""
+    feats, world, bvh = clip
+    old = F.featurise(world, F.Skeleton.from_bvh(bvh), F.LEGACY_FEATURES)
+    hips = old.skeleton.pose_joints.index("Hips")
+    assert old.contacts is None and old.pose_vectors().shape[1] == 63
+    assert np.abs(old.poses[:, hips, [0, 2]]).max() < 1e-9 < np.abs(feats.poses[:, hips, [0, 2]]).max()

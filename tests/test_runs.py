@@ -90,3 +90,24 @@ def test_saved_skeleton_is_the_captures(data_dir):
     rig = capture_rig(D.split_files(data_dir, "train")[0])
     assert rig.pose_parents() == parent_indices(rig.pose_joints)
     assert rig.pose_joints[0] == "Hips" and len(rig.pose_joints) == 21
+
+
+def test_a_configuration_saved_before_moglows_control_loads_with_its_own_features():
+    """Configurations written before the root was smoothed and the contacts added named the heading's smoothing
+    by twice its standard deviation and had no contacts: they load with the features they were trained on."""
+    old = build_config("tiny").to_dict()
+    for key in ("heading_sigma_s", "root_sigma_s", "foot_contacts"):
+        del old[key]
+    old.update(heading_smoothing_s=0.25, root_smoothing_s=0.0)
+    assert TrainConfig.from_dict(old).features == D.LEGACY_FEATURES
+    old["root_smoothing_s"] = 0.4
+    cfg = TrainConfig.from_dict(old)
+    assert (cfg.root_sigma_s, cfg.heading_sigma_s, cfg.foot_contacts) == (0.2, 0.125, False)
+    assert TrainConfig.from_dict(build_config("tiny").to_dict()).features == D.FeatureSettings()
+
+
+def test_feature_settings_and_the_pose_dim_that_follows_them():
+    assert build_config("cpu").model.pose_dim == 67 and build_config("cpu", ["foot_contacts=false"]).model.pose_dim == 63
+    assert build_config("cpu", ["pose_dim=61", "foot_contacts=false"]).model.pose_dim == 61
+    with pytest.raises(ValueError, match="root_sigma_s=S, the Gaussian's standard deviation in seconds"):
+        build_config("cpu", ["root_smoothing_s=0.4"])

@@ -169,8 +169,10 @@ def test_two_processes_on_localhost_equal_one(data_dir, cache, tmp_path, single_
 
 def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     run = tmp_path / "run"
-    # The model sees the 61 varying pose features; the sampler restores the two constants (the hips' local x, z).
-    sets = [arg for o in [*QUICK, "constant_features=drop"] for arg in ("--set", o)]
+    # In the previous features (the hips' own projection as the root, no contacts) the model sees the 61 varying
+    # pose features; the sampler restores the two constants (the hips' local x, z).
+    previous = ["root_sigma_s=0", "heading_sigma_s=0.125", "foot_contacts=false"]
+    sets = [arg for o in [*QUICK, *previous, "constant_features=drop"] for arg in ("--set", o)]
     capsys.readouterr()
     assert cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sets]) == 2
     assert "--set pose_dim=61" in capsys.readouterr().err

@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     m, spec = cfg.model, registry.spec(cfg.model_type)
     joints, _ = Run(args.run).skeleton()
     toes = [joints.index("Toes_L"), joints.index("Toes_R")]
-    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
+    settings = cfg.features
     walks = [c for c in D.load_split("val", args.data, settings) if c.content == "walk" and c.features.num_frames > 100]
     rows = []
     for clip in walks[: args.clips]:
@@ -51,8 +51,8 @@ def main(argv=None) -> int:
                                                                                    jnp.asarray(u), jnp.asarray(x0))
             sk = []
             for sample in np.asarray(z, np.float64):
-                poses = norm.unposes(sample)
-                s = M.foot_skating(place_poses(poses.reshape(n, -1, 3), r[m.tau :]), cfg.fps, toes)
+                poses, _ = norm.joints_and_contacts(sample)
+                s = M.foot_skating(place_poses(poses, r[m.tau :]), cfg.fps, toes)
                 sk.append((s["skate_fraction"], s["contact_speed_ms"]))
             rows.append({"clip": clip.name, "style": clip.style, "controls": name,
                          "speed_ms": float(np.hypot(ctrl[:, 0], ctrl[:, 1]).mean() * cfg.fps),

@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     total = args.frames + getattr(cfg.model, "tau", 0) + getattr(cfg.model, "lookahead", 0)
     _, controls = paths.make_path(args.path, total, cfg.fps, 1.2, None)
     t0 = time.perf_counter()
-    poses = generate_poses(cfg, params, normaliser, controls, 1, args.temperature, 0)[0]  # (F, J, 3)
+    poses = generate_poses(cfg, params, normaliser, controls, 1, args.temperature, 0)[0][0]  # (F, J, 3)
     seconds = time.perf_counter() - t0
     lo, hi = training_pose_range(cfg, args.data)
     finite = np.isfinite(poses).all(axis=(1, 2))

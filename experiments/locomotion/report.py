@@ -12,7 +12,7 @@ from moglow_jax.data import dataset as D
 
 def training_pose_range(cfg, data_dir=None) -> tuple[np.ndarray, np.ndarray]:
     """Per joint coordinate ``(J, 3)``, the [min, max] of the training clips' local poses (metres, root frame)."""
-    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
+    settings = cfg.features
     real = np.concatenate([c.features.poses for c in D.load_split("train", data_dir, settings)])
     return real.min(0), real.max(0)
 

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     spec, m = registry.spec(cfg.model_type), cfg.model
     if spec.autoregressive:
         raise SystemExit(f"{args.run} is an autoregressive model ({cfg.model_type}); use long_rollout.py")
-    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
+    settings = cfg.features
     windows = [normaliser.controls(c.features.controls[s : s + m.window])
                for c in D.load_split(args.split, args.data, settings)
                for s in range(0, c.features.num_frames - m.window + 1, m.window)]
@@ -45,8 +45,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     x = np.asarray(spec.sample_long(m, params, jax.random.PRNGKey(args.seed), controls, args.temperature))
     seconds = time.perf_counter() - t0
-    poses = normaliser.unposes(x.astype(np.float64))
-    poses = poses.reshape(len(x), m.window, -1, 3)
+    poses, _ = normaliser.joints_and_contacts(x.astype(np.float64))
     lo, hi = training_pose_range(cfg, args.data)
     finite = np.isfinite(poses).all(axis=(1, 2, 3))
     excursion = outside(poses[finite], lo, hi)

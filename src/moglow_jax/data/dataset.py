@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from .bvh import read_bvh
-from .features import Features, Skeleton, bvh_features, mirror, time_reverse
+from .features import CONTACT_JOINTS, LEGACY_FEATURES, FeatureSettings, Features, Skeleton, bvh_features, mirror, time_reverse
 
-FEATURE_VERSION = 1
+__all__ = ["FeatureSettings", "LEGACY_FEATURES"]  # re-exported: the settings are the dataset's as much as the featuriser's
+FEATURE_VERSION = 2
 DEFAULT_DATA_DIR = Path("..") / "shared" / "data" / "bandai-locomotion"
 NAME_PATTERN = re.compile(r"dataset-2_(?P<content>[a-z-]+)_(?P<style>[a-z]+)_(?P<take>\d+)\.bvh(\.gz)?$")
 CONTENTS = ("run", "walk", "walk-turn-left", "walk-turn-right")
@@ -62,13 +63,6 @@ def labels(path) -> dict:
     return {"content": m["content"], "style": m["style"], "take": int(m["take"])}
 
 
-@dataclass(frozen=True)
-class FeatureSettings:
-    fps: float = 20.0
-    smoothing_s: float = 0.25
-    root_smoothing_s: float = 0.0  # see features.root_trajectory
-
-
 @dataclass
 class Clip:
     name: str
@@ -101,7 +95,7 @@ def clips_from_bvhs(items, settings: FeatureSettings, skeleton: Skeleton) -> lis
             lab = labels(path)
         except ValueError:
             lab = {"content": "unknown", "style": "unknown"}
-        feats = bvh_features(bvh, settings.fps, settings.smoothing_s, skeleton, settings.root_smoothing_s)
+        feats = bvh_features(bvh, settings, skeleton)
         clips.append(Clip(Path(path).name, lab["content"], lab["style"], feats))
     return clips
 
@@ -124,8 +118,7 @@ def load_clips(files: list[Path], settings: FeatureSettings = FeatureSettings(),
             lab = labels(f)
         except ValueError:
             lab = {"content": "unknown", "style": "unknown"}
-        clips.append(Clip(f.name, lab["content"], lab["style"], bvh_features(bvh, settings.fps, settings.smoothing_s, skeleton,
-                                                                          settings.root_smoothing_s)))
+        clips.append(Clip(f.name, lab["content"], lab["style"], bvh_features(bvh, settings, skeleton)))
     if cache_file is not None:
         _write_cache(cache_file, clips)
     return clips
@@ -145,6 +138,7 @@ def _write_cache(path: Path, clips: list[Clip]) -> None:
         content=np.array([c.content for c in clips]),
         style=np.array([c.style for c in clips]),
         joints=np.array(clips[0].features.skeleton.pose_joints),
+        **({"contacts": np.concatenate([c.features.contacts for c in clips])} if clips[0].features.contacts is not None else {}),
     )
     tmp.replace(path)
 
@@ -156,8 +150,10 @@ def _read_cache(path: Path, files: list[Path], settings: FeatureSettings) -> lis
         skeleton = Skeleton(tuple(str(j) for j in z["joints"]))
         bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
         poses, root, controls = z["poses"], z["root"], z["controls"]
+        contacts = z["contacts"] if settings.contacts else None
         return [
-            Clip(str(n), str(c), str(s), Features(poses[a:b], root[a:b], controls[a:b], settings.fps, skeleton))
+            Clip(str(n), str(c), str(s), Features(poses[a:b], root[a:b], controls[a:b], settings.fps, skeleton,
+                                                  None if contacts is None else contacts[a:b]))
             for n, c, s, a, b in zip(z["names"], z["content"], z["style"], bounds[:-1], bounds[1:])
         ]
 
@@ -179,10 +175,16 @@ def augment(clips: list[Clip], mirrored: bool = True, reversed_: bool = True) ->
     return out
 
 
-#: Pose features that never vary (the hips' local x and z: the root *is* the projected hips) would give
+#: Pose features that never vary (the hips' local x and z when the root is the unsmoothed projected hips) would give
 #: the flow a singular density and an unbounded likelihood. They are normalised with this scale (metres)
 #: and jittered with unit Gaussian noise in normalised units (1 mm) in training and evaluation windows.
 CONSTANT_FEATURE_JITTER_M = 1e-3
+#: The contacts are binary; a flow needs a density. They are dequantised with Gaussian noise of this standard
+#: deviation (in label units) in training and evaluation windows, so each contact feature's density is a mixture
+#: of two narrow Gaussians at 0 and 1: smooth, unlike uniform dequantisation's box densities, whose edges a flow
+#: can only approximate. Samples are read back as in contact where the value exceeds 0.5 (:data:`CONTACT_LEVEL`).
+CONTACT_DEQUANTISATION = 0.1
+CONTACT_LEVEL = 0.5
 
 
 @dataclass
@@ -201,21 +203,34 @@ class Normaliser:
     control_std: np.ndarray
     constant: np.ndarray = None
     drop_constant: bool = False
+    num_contacts: int = 0  # the last ``num_contacts`` pose features are foot contacts (CONTACT_JOINTS)
 
     def __post_init__(self):
         if self.constant is None:
             self.constant = np.zeros(len(self.pose_mean), bool)
         self.constant = np.asarray(self.constant, bool)
         self.drop_constant = bool(self.drop_constant)
+        self.num_contacts = int(self.num_contacts)
 
     @classmethod
     def fit(cls, clips: list[Clip], eps: float = 1e-4, drop_constant: bool = False) -> Normaliser:
         poses = np.concatenate([c.features.pose_vectors() for c in clips])
         controls = np.concatenate([c.features.controls for c in clips])
-        std = poses.std(0)
+        num_contacts = 0 if clips[0].features.contacts is None else len(CONTACT_JOINTS)
+        # Contacts are scored dequantised: their spread includes the noise, so no contact feature is constant.
+        std = np.sqrt(poses.var(0) + np.where(np.arange(poses.shape[1]) >= poses.shape[1] - num_contacts,
+                                              CONTACT_DEQUANTISATION**2, 0.0))
         constant = std < 1e-9
         std = np.where(constant, CONSTANT_FEATURE_JITTER_M, np.maximum(std, eps))
-        return cls(poses.mean(0), std, controls.mean(0), np.maximum(controls.std(0), eps), constant, drop_constant)
+        return cls(poses.mean(0), std, controls.mean(0), np.maximum(controls.std(0), eps), constant, drop_constant,
+                   num_contacts)
+
+    @property
+    def contact(self) -> np.ndarray:
+        """Boolean mask of the contact features among all pose features."""
+        mask = np.zeros(len(self.pose_mean), bool)
+        mask[len(mask) - self.num_contacts :] = True
+        return mask
 
     @property
     def modelled(self) -> np.ndarray:
@@ -228,11 +243,18 @@ class Normaliser:
         return int(self.modelled.sum())
 
     def jitter(self, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Unit noise (normalised units) on the constant features the model sees; other features untouched."""
-        if self.drop_constant or not self.constant.any():
+        """Normalised pose features ``(..., feature_dim)`` with noise where the data have none: unit noise on the
+        constant features the model sees, and :data:`CONTACT_DEQUANTISATION` on the contacts; others untouched."""
+        scale = np.zeros(len(self.pose_mean))
+        if not self.drop_constant:
+            scale[self.constant] = 1.0
+        scale[self.contact] = CONTACT_DEQUANTISATION / self.pose_std[self.contact]
+        scale = scale[self.modelled]
+        if not scale.any():
             return poses
+        noisy = scale > 0
         poses = poses.copy()
-        poses[..., self.constant] += rng.standard_normal(poses[..., self.constant].shape).astype(poses.dtype)
+        poses[..., noisy] += (rng.standard_normal(poses[..., noisy].shape) * scale[noisy]).astype(poses.dtype)
         return poses
 
     def poses(self, x):
@@ -250,6 +272,14 @@ class Normaliser:
         full[..., varying] = x * self.pose_std[varying] + self.pose_mean[varying]
         return full
 
+    def joints_and_contacts(self, x) -> tuple[np.ndarray, np.ndarray | None]:
+        """The model's features ``(..., feature_dim)`` to local joints ``(..., J, 3)`` in metres and contacts
+        ``(..., num_contacts)`` in {0, 1} (read at :data:`CONTACT_LEVEL`; ``None`` for a model without them)."""
+        from .features import split_pose_vectors
+
+        joints, contacts = split_pose_vectors(self.unposes(x), self.num_contacts)
+        return joints, (None if contacts is None else (contacts > CONTACT_LEVEL).astype(np.float64))
+
     def controls(self, c):
         return (c - self.control_mean) / self.control_std
 
@@ -261,7 +291,8 @@ class Normaliser:
 
     @classmethod
     def from_dict(cls, d: dict) -> Normaliser:
-        return cls(**{k: bool(v) if k == "drop_constant" else np.asarray(v, np.float64) for k, v in d.items()})
+        cast = {"drop_constant": bool, "num_contacts": int}
+        return cls(**{k: cast[k](v) if k in cast else np.asarray(v, np.float64) for k, v in d.items()})
 
 
 @dataclass

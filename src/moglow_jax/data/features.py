@@ -3,14 +3,17 @@
 Conventions (written down because everything downstream depends on them):
 
 * World frame: Y up, metres (the BVH centimetres are divided by 100), ground plane ``y = 0``.
-* Root: the ``Hips`` joint projected on the ground, ``(x, z)``. Heading ``theta``: the horizontal
-  perpendicular of the left-minus-right hip vector, ``forward = across × up = (-a_z, 0, a_x)``, smoothed
-  with a Gaussian of standard deviation ``smoothing_s / 2`` seconds (``smoothing_s = 0.25`` by default),
-  so that the step-by-step hip sway does not leak into the heading; ``theta = atan2(forward_x, forward_z)``,
-  unwrapped over time.
+* Root (MoGlow's): the ``Hips`` joint projected on the ground, ``(x, z)``, smoothed over time with a Gaussian of
+  standard deviation ``root_sigma_s`` seconds (0.2 s by default: 4 frames at 20 fps). Heading ``theta``: the
+  horizontal perpendicular of the left-minus-right hip vector, ``forward = across × up = (-a_z, 0, a_x)``, smoothed
+  with a Gaussian of standard deviation ``heading_sigma_s`` seconds (0.2 s); ``theta = atan2(forward_x,
+  forward_z)``, unwrapped over time. Both are smoothed so that the step-by-step sway and surge of the hips stay
+  in the pose, and the control carries only the path.
 * Local frame of a root: ``+Z`` is forward, ``+X`` is the character's left, ``+Y`` is up.
   ``world = R_y(theta) @ local + (x, 0, z)`` with ``R_y(theta) = [[cos, 0, sin], [0, 1, 0], [-sin, 0, cos]]``.
-* Pose of frame ``t``: the 21 moving joints in the local frame of root ``t``: ``(frames, 21, 3)``, D = 63.
+* Pose of frame ``t``: the 21 moving joints in the local frame of root ``t``: ``(frames, 21, 3)``, 63 numbers,
+  then the foot contacts ``(frames, 4)`` (heel and toe of the left foot, then of the right; 1 in contact, 0 not;
+  :func:`foot_contacts`): D = 67.
 * Control of frame ``t >= 1``: ``(lateral, forward, dtheta)``: the root displacement from ``t - 1`` to ``t``
   in the local frame of root ``t - 1`` (metres per frame, lateral positive to the left) and the change of
   heading (radians per frame, positive turns toward the left). ``c_0`` repeats ``c_1``
@@ -26,6 +29,14 @@ import numpy as np
 from .bvh import BVH, forward_kinematics
 
 CM_TO_M = 0.01
+
+#: The joints whose ground contact is part of every frame, in this order: heel and toe of each foot.
+CONTACT_JOINTS = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")
+#: A joint is in contact in a frame when it is lower than its threshold (metres above the floor) and its horizontal
+#: speed (central differences) is below :data:`CONTACT_SPEED_MS`. In the capture the heel (ankle) joint sits
+#: 11.7 cm and the toe joint 4.2 cm above the floor when planted; 95% of the slow frames are below these heights.
+CONTACT_HEIGHT_M = {"Foot": 0.14, "Toes": 0.065}
+CONTACT_SPEED_MS = 0.25
 
 
 @dataclass(frozen=True)
@@ -63,13 +74,37 @@ class Features:
     controls: np.ndarray  # (F, 3): lateral, forward, dtheta per frame
     fps: float
     skeleton: Skeleton
+    contacts: np.ndarray | None = None  # (F, 4) in {0, 1}, CONTACT_JOINTS order; None: not part of the pose
 
     @property
     def num_frames(self) -> int:
         return self.poses.shape[0]
 
     def pose_vectors(self) -> np.ndarray:
-        return self.poses.reshape(self.num_frames, -1)
+        """``(F, D)``: the joints' local coordinates, then the contacts (when present)."""
+        flat = self.poses.reshape(self.num_frames, -1)
+        return flat if self.contacts is None else np.concatenate([flat, self.contacts], axis=1)
+
+
+def split_pose_vectors(x: np.ndarray, num_contacts: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Pose vectors ``(..., 3 J + num_contacts)`` to local joints ``(..., J, 3)`` and contacts ``(..., num_contacts)``
+    (``None`` when ``num_contacts`` is 0); the inverse of :meth:`Features.pose_vectors`."""
+    x = np.asarray(x)
+    joints = x[..., : x.shape[-1] - num_contacts]
+    if joints.shape[-1] % 3:
+        raise ValueError(f"pose vectors of {x.shape[-1]} features with {num_contacts} contacts do not hold whole joints")
+    joints = joints.reshape(x.shape[:-1] + (-1, 3))
+    return joints, (x[..., x.shape[-1] - num_contacts :] if num_contacts else None)
+
+
+def foot_contacts(world: np.ndarray, skeleton: Skeleton, fps: float) -> np.ndarray:
+    """``(F, 4)`` contacts in {0, 1} of :data:`CONTACT_JOINTS` from world positions ``(F, J, 3)`` (metres, Y up):
+    height below :data:`CONTACT_HEIGHT_M` and horizontal speed below :data:`CONTACT_SPEED_MS`."""
+    idx = [skeleton.pose_joints.index(n) for n in CONTACT_JOINTS]
+    p = world[:, idx]
+    speed = np.linalg.norm(np.gradient(p[..., [0, 2]], axis=0), axis=-1) * fps if len(p) > 1 else np.zeros(p.shape[:2])
+    height = np.array([CONTACT_HEIGHT_M[n.split("_")[0]] for n in CONTACT_JOINTS])
+    return ((p[..., 1] < height) & (speed < CONTACT_SPEED_MS)).astype(np.float64)
 
 
 def rot_y(theta: np.ndarray) -> np.ndarray:
@@ -148,35 +183,49 @@ def world_positions(bvh: BVH, skeleton: Skeleton, fps: float | None = None) -> n
     return resample(pos, bvh.fps, fps or bvh.fps)
 
 
-def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25,
-                    root_smoothing_s: float = 0.0) -> np.ndarray:
-    """``(F, 3)``: root x, z (metres) and heading (radians). ``root_smoothing_s > 0`` smooths the root's ground
-    position too (a Gaussian of standard deviation ``root_smoothing_s / 2`` seconds): the hips' sway and
-    bounce within each step then belong to the pose, and the control carries only the path."""
+@dataclass(frozen=True)
+class FeatureSettings:
+    """How clips become features: frame rate, the root's smoothing (Gaussian standard deviations in seconds; 0
+    keeps the raw hips' projection or heading) and whether the foot contacts are part of the pose."""
+
+    fps: float = 20.0
+    heading_sigma_s: float = 0.2
+    root_sigma_s: float = 0.2
+    contacts: bool = True
+
+
+#: The features of runs saved before the root's ground track was smoothed and contacts were added.
+LEGACY_FEATURES = FeatureSettings(20.0, heading_sigma_s=0.125, root_sigma_s=0.0, contacts=False)
+
+
+def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, heading_sigma_s: float = 0.2,
+                    root_sigma_s: float = 0.2) -> np.ndarray:
+    """``(F, 3)``: root x, z (metres) and heading (radians), each smoothed with a Gaussian of the given standard
+    deviation in seconds (see the module doc)."""
     names = skeleton.pose_joints
     hips = world[:, names.index(skeleton.hips)].copy()
-    if root_smoothing_s > 0:
-        hips[:, [0, 2]] = gaussian_smooth(hips[:, [0, 2]], 0.5 * root_smoothing_s * fps)
+    if root_sigma_s > 0:
+        hips[:, [0, 2]] = gaussian_smooth(hips[:, [0, 2]], root_sigma_s * fps)
     across = world[:, names.index(skeleton.left_hip)] - world[:, names.index(skeleton.right_hip)]
     forward = np.stack([-across[:, 2], across[:, 0]], axis=-1)  # (x, z) of across × up
-    forward = gaussian_smooth(forward, 0.5 * smoothing_s * fps)
+    forward = gaussian_smooth(forward, heading_sigma_s * fps)
     theta = np.unwrap(np.arctan2(forward[:, 0], forward[:, 1]))
     return np.stack([hips[:, 0], hips[:, 2], theta], axis=-1)
 
 
-def featurise(world: np.ndarray, skeleton: Skeleton, fps: float, smoothing_s: float = 0.25,
-              root_smoothing_s: float = 0.0) -> Features:
-    """Features from world joint positions ``(F, J, 3)`` in metres at ``fps``."""
-    root = root_trajectory(world, skeleton, fps, smoothing_s, root_smoothing_s)
+def featurise(world: np.ndarray, skeleton: Skeleton, settings: FeatureSettings = FeatureSettings()) -> Features:
+    """Features from world joint positions ``(F, J, 3)`` in metres at ``settings.fps``."""
+    fps = settings.fps
+    root = root_trajectory(world, skeleton, fps, settings.heading_sigma_s, settings.root_sigma_s)
     offset = world - np.stack([root[:, 0], np.zeros(len(root)), root[:, 1]], axis=-1)[:, None, :]
     local = np.einsum("fba,fjb->fja", rot_y(root[:, 2]), offset)
-    return Features(local, root, controls_from_root(root), fps, skeleton)
+    contacts = foot_contacts(world, skeleton, fps) if settings.contacts else None
+    return Features(local, root, controls_from_root(root), fps, skeleton, contacts)
 
 
-def bvh_features(bvh: BVH, fps: float = 20.0, smoothing_s: float = 0.25, skeleton: Skeleton | None = None,
-                 root_smoothing_s: float = 0.0) -> Features:
+def bvh_features(bvh: BVH, settings: FeatureSettings = FeatureSettings(), skeleton: Skeleton | None = None) -> Features:
     skeleton = skeleton or Skeleton.from_bvh(bvh)
-    return featurise(world_positions(bvh, skeleton, fps), skeleton, fps, smoothing_s, root_smoothing_s)
+    return featurise(world_positions(bvh, skeleton, settings.fps), skeleton, settings)
 
 
 def reconstruct(features: Features, start=None) -> np.ndarray:
@@ -203,14 +252,17 @@ def mirror(features: Features) -> Features:
     poses = features.poses[:, order] * np.array([-1.0, 1.0, 1.0])
     root = features.root * np.array([-1.0, 1.0, -1.0])
     controls = features.controls * np.array([-1.0, 1.0, -1.0])
-    return replace(features, poses=poses, root=root, controls=controls)
+    contacts = None if features.contacts is None else features.contacts[:, [2, 3, 0, 1]]  # left <-> right foot
+    return replace(features, poses=poses, root=root, controls=controls, contacts=contacts)
 
 
 def time_reverse(features: Features) -> Features:
     """Frames in reverse order (the character walks backwards along the reversed path); the controls are
     recomputed from the reversed root trajectory. Applied twice it is the identity."""
     root = features.root[::-1].copy()
-    return replace(features, poses=features.poses[::-1].copy(), root=root, controls=controls_from_root(root))
+    contacts = None if features.contacts is None else features.contacts[::-1].copy()
+    return replace(features, poses=features.poses[::-1].copy(), root=root, controls=controls_from_root(root),
+                   contacts=contacts)
 
 
 #: Parent of each pose joint of the Bandai-Namco skeleton (``None`` for the hips), for drawing bones.

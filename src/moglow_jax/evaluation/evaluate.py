@@ -68,11 +68,7 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         rolled = jax.jit(lambda p, k: spec.rollout(m, p, k, controls, x0, temperature, n))(params, jax.random.PRNGKey(seed))
         rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
         outs = [rolled[i, :, tau - m.tau : len(c) - m.tau] for i, c in enumerate(cs)]
-    result = []
-    for out in outs:
-        poses = normaliser.unposes(np.asarray(out, np.float64))
-        result.append(poses.reshape(samples, poses.shape[1], -1, 3))
-    return result
+    return [normaliser.joints_and_contacts(np.asarray(out, np.float64))[0] for out in outs]
 
 
 def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
@@ -98,13 +94,11 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     out_dir.mkdir(parents=True, exist_ok=True)
     loaded = [(Path(r), *load_params(r)) for r in runs]
     cfg0 = loaded[0][1]
-    feature_keys = ("fps", "heading_smoothing_s", "root_smoothing_s")
     for run, cfg, _, _ in loaded[1:]:
-        if any(getattr(cfg, k) != getattr(cfg0, k) for k in feature_keys):
+        if cfg.features != cfg0.features:
             raise ValueError(f"evaluate: {run} was trained on other features than {loaded[0][0]} "
-                             f"({ {k: getattr(cfg, k) for k in feature_keys} } against "
-                             f"{ {k: getattr(cfg0, k) for k in feature_keys} }); evaluate them separately")
-    settings = D.FeatureSettings(cfg0.fps, cfg0.heading_smoothing_s, cfg0.root_smoothing_s)
+                             f"({cfg.features} against {cfg0.features}); evaluate them separately")
+    settings = cfg0.features
     skeleton = Run(loaded[0][0]).skeleton() if bvh_dir else None
     clips = _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton, on_mismatch)
     tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10

@@ -20,6 +20,10 @@ RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
 #: computed the same function as the one left (``schedule``: the wavefront training schedule, which measured 2x
 #: slower than the sequential one, ``benchmarks/results/variants_small.json``; ``remat``: its memory option).
 REMOVED_MODEL_KEYS = frozenset({"schedule", "remat"})
+#: Feature settings renamed (old name -> new name): the old ones were twice the Gaussian's standard deviation.
+RENAMED_FEATURE_KEYS = {"heading_smoothing_s": "heading_sigma_s", "root_smoothing_s": "root_sigma_s"}
+#: The pose features of the Bandai skeleton: 21 joints x 3 coordinates, and 4 foot contacts.
+JOINT_FEATURES, CONTACT_FEATURES = 63, 4
 
 
 @dataclass(frozen=True)
@@ -38,10 +42,13 @@ class TrainConfig:
     clip_norm: float = 100.0
     seed: int = 0
     fps: float = 20.0
-    heading_smoothing_s: float = 0.25
-    #: Smoothing of the root's ground position (s); 0 keeps the hips' projection itself, whose sway makes the
-    #: per-frame control oscillate with the gait (see data.features.root_trajectory).
-    root_smoothing_s: float = 0.0
+    #: MoGlow's control: the root's heading and ground track smoothed with Gaussians of these standard deviations
+    #: (seconds); 0 keeps the raw heading or the hips' own projection, whose sway makes the per-frame control
+    #: oscillate with the gait (data.features.root_trajectory).
+    heading_sigma_s: float = 0.2
+    root_sigma_s: float = 0.2
+    #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
+    foot_contacts: bool = True
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -62,9 +69,24 @@ class TrainConfig:
         d["model"] = dataclasses.asdict(self.model)
         return d
 
+    @property
+    def features(self):
+        """The :class:`~moglow_jax.data.features.FeatureSettings` this run's data are made with."""
+        from ..data.features import FeatureSettings
+
+        return FeatureSettings(self.fps, self.heading_sigma_s, self.root_sigma_s, self.foot_contacts)
+
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
+        # Runs saved before the smoothing was named by its standard deviation and the contacts were added: the
+        # old settings were twice the standard deviation, and those runs have no contacts.
+        for old, new in RENAMED_FEATURE_KEYS.items():
+            if old in d:
+                d.setdefault(new, d.pop(old) / 2)
+        if "heading_sigma_s" in d and "root_sigma_s" not in d:
+            d["root_sigma_s"] = 0.0
+        d.setdefault("foot_contacts", False)
         model_cls = registry.config_class(d.get("model_type", "moglow"))
         model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items() if k not in REMOVED_MODEL_KEYS}
         # Settings added since a run was saved take the value the run was trained with, not today's default.
@@ -140,6 +162,9 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         if k == "model_type":
             continue
         key = k[len("model."):] if k.startswith("model.") else k
+        if key in RENAMED_FEATURE_KEYS:
+            raise ValueError(f"unknown setting {k!r}: use {RENAMED_FEATURE_KEYS[key]}=S, the Gaussian's standard "
+                             f"deviation in seconds (half the old {key})")
         if key in RENAMED_MODEL_KEYS:
             raise ValueError(f"unknown setting {k!r}: use steps=N for training steps (optimiser updates) or "
                              f"{RENAMED_MODEL_KEYS[key]}=K for the model's flow steps")
@@ -152,6 +177,9 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
                 f"unknown setting {k!r}. Training settings: {', '.join(sorted(train_keys))}. "
                 f"Model settings ({kind}): {', '.join(sorted(model_keys))}"
             )
+    if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
+        # The presets' pose_dim follows the features: the joints, and the contacts when they are modelled.
+        cfg = replace(cfg, model=replace(cfg.model, pose_dim=JOINT_FEATURES + CONTACT_FEATURES * cfg.foot_contacts))
     if cfg.condition_on_style and getattr(cfg.model, "global_dim", 0) == 0 and hasattr(cfg.model, "global_dim"):
         from ..data.dataset import STYLES
 

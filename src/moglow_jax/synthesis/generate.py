@@ -22,8 +22,9 @@ from . import paths, render
 
 
 def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int,
-                   style: str | None = None) -> np.ndarray:
-    """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units).
+                   style: str | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units), and the
+    sampled foot contacts ``(samples, F, 4)`` in {0, 1} (``None`` for a model without them).
 
     Autoregressive models: frames ``0 .. tau-1`` are the initial state; the model generates the rest.
     """
@@ -47,8 +48,7 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
         rollout = jax.jit(lambda p, k, c, x0, g: spec.rollout(m, p, k, c, x0, temperature, n, g))
         z = np.asarray(rollout(params, key, jnp.asarray(c), x0, g))
         x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
-    poses = normaliser.unposes(x.astype(np.float64))
-    return poses.reshape(num_samples, f, -1, 3)
+    return normaliser.joints_and_contacts(x.astype(np.float64))
 
 
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
@@ -63,8 +63,8 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     total = num_frames + registry.spec(cfg.model_type).context_frames(cfg.model)
-    root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file)
-    poses = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
+    root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file, cfg.root_sigma_s, cfg.heading_sigma_s)
+    poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
     np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,

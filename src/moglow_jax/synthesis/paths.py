@@ -6,6 +6,10 @@ and a speed profile in m/s. The root advances along the path by ``speed(t) / fps
 (``theta = atan2(dx, dz)``, the convention of :mod:`moglow_jax.data.features`), kept from the last moving
 frame while the speed is zero. The controls are then :func:`~moglow_jax.data.features.controls_from_root`
 of that root trajectory, so a path reproduces exactly under integration.
+
+The root is then smoothed as the data's is (:func:`smooth_root`: Gaussians of standard deviation ``root_sigma_s``
+on the ground track and ``heading_sigma_s`` on the heading, 0.2 s by default), so a user's path gives controls of
+the kind the model was trained on: corners of a polyline become arcs, and starts and stops become ramps.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import csv
 
 import numpy as np
 
-from ..data.features import controls_from_root
+from ..data.features import controls_from_root, gaussian_smooth
 
 
 def _resample_polyline(points: np.ndarray, distances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -96,16 +100,26 @@ def from_csv(path, num_frames: int, fps: float, speed: float = 1.2) -> np.ndarra
     return path_to_root(np.array(rows), np.full(num_frames, speed), fps)
 
 
+def smooth_root(root: np.ndarray, fps: float, root_sigma_s: float = 0.2, heading_sigma_s: float = 0.2) -> np.ndarray:
+    """``root (F, 3)`` with its ground track and its (unwrapped) heading smoothed, as in
+    :func:`moglow_jax.data.features.root_trajectory`."""
+    out = np.array(root, float)
+    out[:, :2] = gaussian_smooth(out[:, :2], root_sigma_s * fps)
+    out[:, 2] = gaussian_smooth(out[:, 2], heading_sigma_s * fps)
+    return out
+
+
 BUILT_IN = {"straight": straight, "circle": circle, "figure-eight": figure_eight, "stop-and-go": stop_and_go}
 
 
-def make_path(name: str, num_frames: int, fps: float, speed: float = 1.2, csv_file: str | None = None) -> tuple[np.ndarray,
-                                                                                                                np.ndarray]:
-    """``(root (F, 3), controls (F, 3))`` for a built-in path or a CSV of waypoints."""
+def make_path(name: str, num_frames: int, fps: float, speed: float = 1.2, csv_file: str | None = None,
+              root_sigma_s: float = 0.2, heading_sigma_s: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """``(root (F, 3), controls (F, 3))`` for a built-in path or a CSV of waypoints, smoothed (:func:`smooth_root`)."""
     if csv_file:
         root = from_csv(csv_file, num_frames, fps, speed)
     elif name in BUILT_IN:
         root = BUILT_IN[name](num_frames, fps, speed)
     else:
         raise ValueError(f"unknown path {name!r}; choose from {sorted(BUILT_IN)} or give a CSV of waypoints")
+    root = smooth_root(root, fps, root_sigma_s, heading_sigma_s)
     return root, controls_from_root(root)

@@ -12,7 +12,7 @@ from ..runs.config import TrainConfig
 
 def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | None = None):
     """Training sampler (this process's shard), validation windows and the normaliser."""
-    settings = D.FeatureSettings(cfg.fps, cfg.heading_smoothing_s, cfg.root_smoothing_s)
+    settings = cfg.features
     train = D.load_split("train", data_dir, settings)
     val = D.load_split("val", data_dir, settings)
     if cfg.max_clips:
