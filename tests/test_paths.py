@@ -53,9 +53,13 @@ def test_stop_and_go_stands_still_then_walks_again():
 def test_csv_waypoints_are_followed_in_order(tmp_path):
     f = tmp_path / "path.csv"
     f.write_text("x,z\n0,0\n0,4\n4,4\n")
-    root, _ = paths.make_path("ignored", 200, FPS, speed=1.0, csv_file=str(f))
+    root, _ = paths.make_path("ignored", 200, FPS, speed=1.0, csv_file=str(f), root_sigma_s=0, heading_sigma_s=0)
     # 8 m of path at 1 m/s: the corner (0, 4) after 4 s, the end (4, 4) after 8 s, then it stops there.
     np.testing.assert_allclose(root[80, :2], [0.0, 4.0], atol=1e-6)
+    # Smoothed (the default), it cuts the corner and still ends at the last waypoint.
+    smooth, _ = paths.make_path("ignored", 200, FPS, speed=1.0, csv_file=str(f))
+    assert 0.0 < np.hypot(*(smooth[:, :2] - [0.0, 4.0]).T).min() < 0.2  # 11 cm at 1 m/s
+    np.testing.assert_allclose(smooth[-1, :2], [4.0, 4.0], atol=1e-6)
     np.testing.assert_allclose(root[160:, :2], np.broadcast_to([4.0, 4.0], (40, 2)), atol=1e-6)
     np.testing.assert_allclose(root[40, 2], 0.0, atol=1e-6)  # heading +Z on the first leg
     np.testing.assert_allclose(root[120, 2], np.pi / 2, atol=1e-6)  # +X on the second
@@ -68,3 +72,16 @@ def test_csv_errors_name_the_line(tmp_path):
         paths.make_path("ignored", 10, FPS, csv_file=str(f))
     with pytest.raises(ValueError, match="unknown path 'spiral'"):
         paths.make_path("spiral", 10, FPS)
+
+
+def test_paths_are_smoothed_like_the_data_and_keep_a_straight_line():
+    """A polyline's corner becomes an arc (the turn spreads over frames, as the data's smoothed heading does), while
+    a straight line at constant speed is unchanged by the smoothing."""
+    corner = np.array([[0.0, 0.0], [0.0, 5.0], [5.0, 5.0]])
+    raw = paths.path_to_root(corner, np.full(200, 1.2), FPS)
+    smooth = paths.smooth_root(raw, FPS)
+    assert np.abs(np.diff(raw[:, 2])).max() > 0.9  # the raw heading turns about 90 degrees within two frames
+    assert np.abs(np.diff(smooth[:, 2])).max() < 0.15  # smoothed: at most 0.15 rad per frame
+    np.testing.assert_allclose(smooth[[0, -1], :2], raw[[0, -1], :2], atol=1e-9)
+    line = paths.straight(100, FPS, speed=1.1)
+    np.testing.assert_allclose(paths.smooth_root(line, FPS), line, atol=1e-9)

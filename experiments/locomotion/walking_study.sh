@@ -4,6 +4,9 @@
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe on MoGlow's features, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #
+# The rows use ROW_PRESET (default demo: K 4, H 64, about 3x cheaper than cpu, so that a row fits beside the main
+# run on a 2-core machine); every row differs from the first (`base`: MoGlow's control and the contacts) in one
+# setting.
 # Runs go to $RUNS (default ~/runs/walking). The rows are then scored by experiments/locomotion/walking_eval.py.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -11,20 +14,22 @@ cd "$(dirname "$0")/../.."
 RUNS="${RUNS:-$HOME/runs/walking}"
 DATA="${MOGLOW_DATA:-../shared/data/bandai-locomotion}"
 mkdir -p "$RUNS"
-train() {  # name, then --set arguments
-  local name="$1"; shift
+train() {  # preset, name, then --set arguments
+  local preset="$1" name="$2"; shift 2
   local resume=(); [ -f "$RUNS/$name/config.json" ] && resume=(--resume)
-  .venv/bin/moglow-jax train --quiet --preset cpu --data "$DATA" --run "$RUNS/$name" --cpu-devices "${CPU_DEVICES:-auto}" \
+  .venv/bin/moglow-jax train --quiet --preset "$preset" --data "$DATA" --run "$RUNS/$name" --cpu-devices "${CPU_DEVICES:-auto}" \
       --set checkpoint_every=500 --set keep_checkpoints=100 "$@" "${resume[@]}"
 }
 case "${1:-rows}" in
-  main) train main --set steps="${STEPS:-15000}" ;;
+  main) train cpu main --set steps="${STEPS:-15000}" ;;
   rows)
-    train no_contacts --set steps=1500 --set foot_contacts=false
-    train lstm --set steps=1500 --set network=lstm --set num_layers=2
-    train dropout --set steps=1500 --set dropout=0.7
-    train lookahead --set steps=1500 --set lookahead=5
-    train previous_control --set steps=1500 --set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125
+    P="${ROW_PRESET:-demo}"
+    train "$P" "$P-base" --set steps=1500
+    train "$P" "$P-no_contacts" --set steps=1500 --set foot_contacts=false
+    train "$P" "$P-previous_control" --set steps=1500 --set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125
+    train "$P" "$P-lstm" --set steps=1500 --set network=lstm --set num_layers=2
+    train "$P" "$P-dropout" --set steps=1500 --set dropout=0.7
+    train "$P" "$P-lookahead" --set steps=1500 --set lookahead=5
     ;;
   *) echo "usage: $0 main|rows" >&2; exit 2 ;;
 esac

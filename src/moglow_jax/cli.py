@@ -47,7 +47,8 @@ def cmd_sample(args) -> int:
     from .synthesis.generate import generate
 
     out = generate(args.run, args.out, args.path, args.frames, args.temperature, args.samples, args.seed, args.speed,
-                   args.csv, args.render_frames, args.style, bvh=args.bvh, bvh_fps=args.bvh_fps)
+                   args.csv, args.render_frames, args.style, bvh=args.bvh, bvh_fps=args.bvh_fps,
+                   foot_locking=not args.no_foot_locking)
     print(json.dumps(out, indent=2))
     return 0
 
@@ -76,7 +77,16 @@ def cmd_export(args) -> int:
     if "joints" in data and list(data["joints"]) != list(rig.pose_joints):
         raise ValueError(f"{npz}: its joints {list(data['joints'])[:4]}... are not the rig's pose joints "
                          f"{list(rig.pose_joints)[:4]}...")
-    out = export_samples(data["world_positions"], float(data["fps"]), rig, args.out, args.fps)
+    world = data["world_positions"]
+    if not args.no_foot_locking:
+        if "world_positions_locked" in data:
+            world = data["world_positions_locked"]
+        else:  # an npz written without locking: lock it now, with its contacts or those found in the positions
+            from .synthesis.generate import lock_samples
+
+            world, _ = lock_samples(world, list(rig.pose_joints), float(data["fps"]),
+                                    data["contacts"] if "contacts" in data else None)
+    out = export_samples(world, float(data["fps"]), rig, args.out, args.fps)
     print(json.dumps({"files": out["files"], "fps": out["fps"],
                       "fits": [{k: v for k, v in f.items() if k != "bones"} for f in out["fits"]]}, indent=2))
     return 0
@@ -134,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bvh", action="store_true",
                    help="also write one BVH file per sample on the capture's rig (joint names, hierarchy, units)")
     s.add_argument("--bvh-fps", type=float, default=None, help="frame rate of the BVH files (default: the capture's)")
+    s.add_argument("--no-foot-locking", action="store_true",
+                   help="render and export the raw samples; by default each foot is pinned while in contact "
+                        "(samples.npz keeps both: world_positions and world_positions_locked)")
     s.set_defaults(func=cmd_sample)
 
     x = sub.add_parser("export", help="turn a samples.npz written by `sample` into BVH files")
@@ -142,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--run", default=None, help="take the rig from this run directory (default: the rig in the npz)")
     x.add_argument("--rig-bvh", default=None, help="take the rig from this capture file instead")
     x.add_argument("--fps", type=float, default=None, help="output frame rate (default: the rig's, the capture's)")
+    x.add_argument("--no-foot-locking", action="store_true",
+                   help="export the raw samples (default: the foot-locked ones, locked now if the npz has none)")
     x.set_defaults(func=cmd_export)
 
     e = sub.add_parser("evaluate", help="held-out NLL and motion metrics of one or more runs, with a report")

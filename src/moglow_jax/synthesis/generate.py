@@ -51,11 +51,22 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
     return normaliser.joints_and_contacts(x.astype(np.float64))
 
 
+def lock_samples(world: np.ndarray, joints, fps: float, contacts: np.ndarray | None) -> tuple[np.ndarray, list[dict]]:
+    """Every sample ``(S, F, J, 3)`` foot-locked (:mod:`moglow_jax.synthesis.foot_locking`) with its own contacts
+    ``(S, F, 4)`` (``None``: found in the positions), and the per-sample reports."""
+    from .foot_locking import lock_feet
+
+    out = [lock_feet(w, joints, fps, None if contacts is None else contacts[i]) for i, w in enumerate(world)]
+    return np.stack([o[0] for o in out]), [o[1] for o in out]
+
+
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
-             render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None) -> dict:
+             render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None,
+             foot_locking: bool = True) -> dict:
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
-    ``bvh_fps`` (default the capture's rate)."""
+    ``bvh_fps`` (default the capture's rate). ``foot_locking``: the renders and BVH files show the foot-locked
+    motion (``world_positions_locked`` in ``samples.npz``; the raw samples are ``world_positions``)."""
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
     rig = run.rig() if bvh else None  # before sampling: a run without a rig fails at once
@@ -67,16 +78,25 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
+    if contacts is not None:
+        extra["contacts"] = contacts
+    shown, locking = world, None
+    if foot_locking:
+        shown, locking = lock_samples(world, joints, cfg.fps, contacts)
+        extra["world_positions_locked"] = shown
     np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,
              fps=cfg.fps, joints=np.array(joints), temperature=temperature, seed=seed, **extra)
-    files = render.render_animation(world[0], parents, root[:, :2], out_dir / "sample", cfg.fps, max_frames=render_frames)
-    files.append(render.render_still(world[0], parents, root[:, :2], out_dir / "sample.png"))
+    feet = render.planted_feet(shown[0], joints, cfg.fps, None if contacts is None else contacts[0])
+    files = render.render_animation(shown[0], parents, root[:, :2], out_dir / "sample", cfg.fps, max_frames=render_frames,
+                                    footprints=feet)
+    files.append(render.render_still(shown[0], parents, root[:, :2], out_dir / "sample.png", footprints=feet))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
-               "samples": num_samples, "path": csv_file or path, "temperature": temperature}
+               "samples": num_samples, "path": csv_file or path, "temperature": temperature,
+               "foot_locking": locking}
     if rig is not None:
         from .bvh_export import export_samples
 
-        exported = export_samples(world, cfg.fps, rig, out_dir, bvh_fps)
+        exported = export_samples(shown, cfg.fps, rig, out_dir, bvh_fps)
         summary["bvh"] = {"files": exported["files"], "fps": exported["fps"],
                           "fits": [{k: v for k, v in f.items() if k != "bones"} for f in exported["fits"]]}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -102,11 +102,17 @@ def from_csv(path, num_frames: int, fps: float, speed: float = 1.2) -> np.ndarra
 
 def smooth_root(root: np.ndarray, fps: float, root_sigma_s: float = 0.2, heading_sigma_s: float = 0.2) -> np.ndarray:
     """``root (F, 3)`` with its ground track and its (unwrapped) heading smoothed, as in
-    :func:`moglow_jax.data.features.root_trajectory`."""
-    out = np.array(root, float)
-    out[:, :2] = gaussian_smooth(out[:, :2], root_sigma_s * fps)
-    out[:, 2] = gaussian_smooth(out[:, 2], heading_sigma_s * fps)
-    return out
+    :func:`moglow_jax.data.features.root_trajectory`. The ends are extended by point reflection before smoothing,
+    so a path keeps its start and end points and a straight stretch at constant speed stays exactly as it was."""
+    root = np.asarray(root, float)
+    pad = min(len(root) - 1, int(np.ceil(3 * max(root_sigma_s, heading_sigma_s) * fps)))
+    if pad < 1:
+        return root.copy()
+    ext = np.concatenate([2 * root[:1] - root[pad:0:-1], root, 2 * root[-1:] - root[-2 : -pad - 2 : -1]])
+    out = ext.copy()
+    out[:, :2] = gaussian_smooth(ext[:, :2], root_sigma_s * fps)
+    out[:, 2] = gaussian_smooth(ext[:, 2], heading_sigma_s * fps)
+    return out[pad : pad + len(root)]
 
 
 BUILT_IN = {"straight": straight, "circle": circle, "figure-eight": figure_eight, "stop-and-go": stop_and_go}

@@ -1,0 +1,183 @@
+"""Foot locking: keep each foot still while it is in contact with the ground, in JAX.
+
+Input: world joint positions ``(F, J, 3)`` (metres, Y up) at ``fps`` and the per-frame contacts ``(F, 4)`` of
+:data:`~moglow_jax.data.features.CONTACT_JOINTS` (heel and toe of the left foot, then the right), as a MoGlow
+model samples them (or, for a model without contacts, as :func:`~moglow_jax.data.features.foot_contacts` finds
+them in the positions). Per foot:
+
+1. **Pins.** Every run of contact frames of a joint (heel or toe) gets a pin: the joint's mean ground position
+   ``(x, z)`` over the run.
+2. **Blend.** A weight ``w(t)`` is 1 in the run and falls linearly to 0 over ``blend_frames`` frames on either
+   side; the foot's horizontal correction is ``delta(t) = sum_k w_k(t) (pin_k - p_k(t)) / max(1, sum_k w_k(t))``
+   over its heel and toe. The ankle and the toe are translated by ``delta`` together (the foot is moved rigidly,
+   so its bone keeps its length, and heights are unchanged).
+3. **Reach.** Where the moved ankle is farther from the hip than the thigh and shin can reach, the whole body
+   above the feet is shifted toward it, horizontally, by at most ``max_root_shift_m`` (smoothed over time, so the
+   root path is changed by a bounded, smooth amount); an ankle still out of reach is pulled back onto the reach
+   sphere (that foot slides there; the frames are counted).
+4. **Knee.** Two-bone inverse kinematics places the knee so that the thigh and the shin keep, frame by frame,
+   the lengths they have in the input, in the plane of the input's knee bend.
+
+The joints' rotations for a BVH file then come from the rig's inverse kinematics
+(:mod:`moglow_jax.synthesis.inverse_kinematics`) applied to the locked positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..data.features import CONTACT_JOINTS, foot_contacts, gaussian_smooth, Skeleton
+
+#: Per foot: hip, knee, ankle (heel) and toe joints, and the indices of its heel and toe in ``CONTACT_JOINTS``.
+LEGS = {side: (f"UpperLeg_{side}", f"LowerLeg_{side}", f"Foot_{side}", f"Toes_{side}",
+               CONTACT_JOINTS.index(f"Foot_{side}"), CONTACT_JOINTS.index(f"Toes_{side}")) for side in ("L", "R")}
+
+
+@dataclass(frozen=True)
+class LockSettings:
+    blend_frames: int = 4  # frames over which a pin fades in before a contact and out after it
+    max_root_shift_m: float = 0.05  # the most the body above the feet may move to let a foot reach its pin
+    root_shift_sigma_s: float = 0.1  # Gaussian smoothing of that shift over time (seconds)
+
+
+def contact_weights(contacts: np.ndarray, blend_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per contact joint: the blend weight ``(F, K)`` and the index of the run each frame is weighted toward
+    ``(F, K)`` (-1: none). Runs are maximal stretches of frames with contact; weights ramp linearly outside them."""
+    contacts = np.asarray(contacts) > 0.5
+    f, k = contacts.shape
+    weight, run = np.zeros((f, k)), np.full((f, k), -1)
+    for j in range(k):
+        c = contacts[:, j]
+        starts = np.flatnonzero(c & ~np.concatenate([[False], c[:-1]]))
+        ends = np.flatnonzero(c & ~np.concatenate([c[1:], [False]]))
+        for r, (a, b) in enumerate(zip(starts, ends)):
+            for t in range(max(0, a - blend_frames), min(f, b + blend_frames + 1)):
+                gap = a - t if t < a else (t - b if t > b else 0)
+                w = 1.0 - gap / (blend_frames + 1)
+                if w > weight[t, j]:
+                    weight[t, j], run[t, j] = w, r
+    return weight, run
+
+
+def _pins(positions: np.ndarray, contacts: np.ndarray, run: np.ndarray) -> np.ndarray:
+    """``(F, K, 2)``: for each frame and contact joint the pin ``(x, z)`` of the run it is weighted toward."""
+    f, k = run.shape
+    pins = positions[:, :, [0, 2]].copy()
+    for j in range(k):
+        c = np.asarray(contacts[:, j]) > 0.5
+        labels = np.cumsum(c & ~np.concatenate([[False], c[:-1]])) - 1  # run index of each contact frame
+        for r in np.unique(run[:, j][run[:, j] >= 0]):
+            pins[run[:, j] == r, j] = positions[c & (labels == r), j][:, [0, 2]].mean(0)
+    return pins
+
+
+def _two_bone_knee(hip, knee, ankle, thigh, shin):
+    """Knee position for ``ankle`` at distances ``thigh`` from ``hip`` and ``shin`` from the ankle, bending in the
+    plane of the input knee (all ``(..., 3)``; lengths ``(...)``)."""
+    d_vec = ankle - hip
+    d = jnp.maximum(jnp.linalg.norm(d_vec, axis=-1), 1e-9)
+    u = d_vec / d[..., None]
+    along = jnp.clip((thigh**2 - shin**2 + d**2) / (2 * d), -thigh, thigh)
+    height = jnp.sqrt(jnp.maximum(thigh**2 - along**2, 0.0))
+    bend = (knee - hip) - jnp.sum((knee - hip) * u, -1, keepdims=True) * u
+    bend = bend / jnp.maximum(jnp.linalg.norm(bend, axis=-1, keepdims=True), 1e-9)
+    return hip + along[..., None] * u + height[..., None] * bend
+
+
+@jax.jit
+def _solve(world, delta, shift, leg_index):
+    """Move each foot by its ``delta`` (``(2, F, 3)``), the rest of the body by ``shift`` (``(F, 3)``), and solve
+    the knees. ``leg_index``: ``(2, 4)`` joint indices (hip, knee, ankle, toe) per leg."""
+    out = world + shift[:, None, :]
+    unreachable = []
+    for leg in range(2):
+        hip_i, knee_i, ankle_i, toe_i = (leg_index[leg, n] for n in range(4))
+        hip, knee, ankle = world[:, hip_i], world[:, knee_i], world[:, ankle_i]
+        thigh = jnp.linalg.norm(knee - hip, axis=-1)
+        shin = jnp.linalg.norm(ankle - knee, axis=-1)
+        new_hip = hip + shift
+        target = ankle + delta[leg]
+        reach = 0.9999 * (thigh + shin)
+        offset = target - new_hip
+        dist = jnp.linalg.norm(offset, axis=-1)
+        too_far = dist > reach
+        target = jnp.where(too_far[:, None], new_hip + offset * (reach / jnp.maximum(dist, 1e-9))[:, None], target)
+        moved = target - ankle  # the foot's actual translation
+        out = out.at[:, ankle_i].set(target)
+        out = out.at[:, toe_i].set(world[:, toe_i] + moved)
+        out = out.at[:, knee_i].set(_two_bone_knee(new_hip, knee + shift, target, thigh, shin))
+        unreachable.append(too_far & (jnp.linalg.norm(delta[leg], axis=-1) > 0))
+    return out, jnp.stack(unreachable)
+
+
+def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings = LockSettings()) -> tuple[np.ndarray, dict]:
+    """Locked positions ``(F, J, 3)`` and a report (root shift, bone lengths, frames left unreachable).
+
+    ``joints``: the names of the ``J`` joints (they must include both legs' hip, knee, foot and toe joints);
+    ``contacts``: ``(F, 4)`` in :data:`CONTACT_JOINTS` order, default: found in ``world`` by the data's rule."""
+    world = np.asarray(world, np.float64)
+    joints = list(joints)
+    missing = [n for leg in LEGS.values() for n in leg[:4] if n not in joints]
+    if world.ndim != 3 or world.shape[1:] != (len(joints), 3):
+        raise ValueError(f"lock_feet: positions must have shape (frames, {len(joints)}, 3), got {world.shape}")
+    if missing:
+        raise ValueError(f"lock_feet: the skeleton has no joint(s) {missing} (needs both legs' hip, knee, foot and toe)")
+    if contacts is None:
+        contacts = foot_contacts(world, Skeleton(tuple(joints)), fps)
+    contacts = np.asarray(contacts, np.float64)
+    if contacts.shape != (len(world), len(CONTACT_JOINTS)):
+        raise ValueError(f"lock_feet: contacts must have shape ({len(world)}, {len(CONTACT_JOINTS)}), got {contacts.shape}")
+    weight, run = contact_weights(contacts, settings.blend_frames)
+    contact_pos = world[:, [joints.index(n) for n in CONTACT_JOINTS]]
+    pins = _pins(contact_pos, contacts, run)
+    correction = (pins - contact_pos[:, :, [0, 2]]) * weight[:, :, None]
+    delta = np.zeros((2, len(world), 3))
+    index = np.zeros((2, 4), np.int32)
+    for leg, (side, names) in enumerate(LEGS.items()):
+        heel, toe = names[4], names[5]
+        delta[leg][:, [0, 2]] = (correction[:, heel] + correction[:, toe]) / np.maximum(1.0, weight[:, heel] + weight[:, toe])[:, None]
+        index[leg] = [joints.index(n) for n in names[:4]]
+    shift = _root_shift(world, delta, index, settings, fps)
+    for leg, names in enumerate(LEGS.values()):  # a foot moves with the body as far as it is not pinned
+        delta[leg] += (1.0 - np.minimum(1.0, weight[:, names[4]] + weight[:, names[5]]))[:, None] * shift
+    locked, unreachable = _solve(jnp.asarray(world), jnp.asarray(delta), jnp.asarray(shift), jnp.asarray(index))
+    locked = np.asarray(locked, np.float64)
+    return locked, lock_report(world, locked, joints, shift, np.asarray(unreachable))
+
+
+def _root_shift(world, delta, index, settings: LockSettings, fps: float) -> np.ndarray:
+    """The horizontal shift ``(F, 3)`` of the body above the feet that lets each moved ankle be reached, at most
+    ``max_root_shift_m`` long, smoothed over time."""
+    need = np.zeros((len(world), 3))
+    for leg in range(2):
+        hip, knee, ankle = (world[:, index[leg, n]] for n in range(3))
+        reach = 0.999 * (np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1))
+        offset = (ankle + delta[leg] - hip) * np.array([1.0, 0.0, 1.0])
+        vertical = (ankle - hip)[:, 1]
+        horizontal_reach = np.sqrt(np.maximum(reach**2 - vertical**2, 0.0))
+        dist = np.linalg.norm(offset, axis=-1)
+        excess = np.maximum(dist - horizontal_reach, 0.0)
+        need += offset / np.maximum(dist, 1e-9)[:, None] * excess[:, None]
+    shift = gaussian_smooth(need, settings.root_shift_sigma_s * fps)
+    length = np.linalg.norm(shift, axis=-1, keepdims=True)
+    return shift * np.minimum(1.0, settings.max_root_shift_m / np.maximum(length, 1e-12))
+
+
+def lock_report(raw: np.ndarray, locked: np.ndarray, joints, shift: np.ndarray, unreachable: np.ndarray) -> dict:
+    """What locking changed: the root path's largest shift (m), the largest relative change of any leg bone's
+    length against the input's in the same frame, and the frames where a pin was out of reach."""
+    stretch = 0.0
+    for names in LEGS.values():
+        for a, b in zip(names[:3], names[1:4]):
+            i, j = joints.index(a), joints.index(b)
+            before = np.linalg.norm(raw[:, j] - raw[:, i], axis=-1)
+            after = np.linalg.norm(locked[:, j] - locked[:, i], axis=-1)
+            stretch = max(stretch, float(np.max(np.abs(after - before) / np.maximum(before, 1e-9))))
+    hips = joints.index("Hips") if "Hips" in joints else 0
+    return {"root_shift_max_m": float(np.linalg.norm(locked[:, hips] - raw[:, hips], axis=-1).max()),
+            "bone_stretch_max": stretch, "unreachable_frames": int(unreachable.any(axis=0).sum()),
+            "mean_root_shift_m": float(np.linalg.norm(shift, axis=-1).mean())}
