@@ -81,7 +81,7 @@ def test_paths_are_smoothed_like_the_data_and_keep_a_straight_line():
     raw = paths.path_to_root(corner, np.full(200, 1.2), FPS)
     smooth = paths.smooth_root(raw, FPS)
     assert np.abs(np.diff(raw[:, 2])).max() > 0.9  # the raw heading turns about 90 degrees within two frames
-    assert np.abs(np.diff(smooth[:, 2])).max() < 0.15  # smoothed: at most 0.15 rad per frame
+    assert np.abs(np.diff(smooth[:, 2])).max() < 0.16  # smoothed: (pi / 2) / (4 sqrt(2 pi)) = 0.157 rad per frame at most
     np.testing.assert_allclose(smooth[[0, -1], :2], raw[[0, -1], :2], atol=1e-9)
     line = paths.straight(100, FPS, speed=1.1)
     np.testing.assert_allclose(paths.smooth_root(line, FPS), line, atol=1e-9)
