@@ -8,9 +8,10 @@ them in the positions). Per foot:
 1. **Pins.** Every run of contact frames of a joint (heel or toe) gets a pin: the joint's mean ground position
    ``(x, z)`` over the run.
 2. **Blend.** A weight ``w(t)`` is 1 in the run and falls linearly to 0 over ``blend_frames`` frames on either
-   side; the foot's horizontal correction is ``delta(t) = sum_k w_k(t) (pin_k - p_k(t)) / max(1, sum_k w_k(t))``
-   over its heel and toe. The ankle and the toe are translated by ``delta`` together (the foot is moved rigidly,
-   so its bone keeps its length, and heights are unchanged).
+   side; the foot's horizontal correction is ``delta = w_toe (pin_toe - p_toe) + (1 - w_toe) w_heel (pin_heel -
+   p_heel)``: the toe, the pivot the foot rolls over, has priority, so a planted toe is pinned exactly and the heel
+   where the toe is not down. The ankle and the toe are translated by ``delta`` together (the foot is moved
+   rigidly, so its bone keeps its length, and heights are unchanged).
 3. **Reach.** Where the moved ankle is farther from the hip than the thigh and shin can reach, the whole body
    above the feet is shifted toward it, horizontally, by at most ``max_root_shift_m`` (smoothed over time, so the
    root path is changed by a bounded, smooth amount); an ankle still out of reach is pulled back onto the reach
@@ -101,7 +102,8 @@ def _solve(world, delta, shift, leg_index):
         shin = jnp.linalg.norm(ankle - knee, axis=-1)
         new_hip = hip + shift
         target = ankle + delta[leg]
-        reach = 0.9999 * (thigh + shin)
+        # A leg already straighter than that in the input keeps its own length: locking never pulls a foot in.
+        reach = jnp.maximum(0.9999 * (thigh + shin), jnp.linalg.norm(ankle - hip, axis=-1))
         offset = target - new_hip
         dist = jnp.linalg.norm(offset, axis=-1)
         too_far = dist > reach
@@ -109,8 +111,10 @@ def _solve(world, delta, shift, leg_index):
         moved = target - ankle  # the foot's actual translation
         out = out.at[:, ankle_i].set(target)
         out = out.at[:, toe_i].set(world[:, toe_i] + moved)
-        out = out.at[:, knee_i].set(_two_bone_knee(new_hip, knee + shift, target, thigh, shin))
-        unreachable.append(too_far & (jnp.linalg.norm(delta[leg], axis=-1) > 0))
+        changed = (jnp.linalg.norm(moved - shift, axis=-1) > 0)[:, None]  # a leg not locked keeps its own knee
+        out = out.at[:, knee_i].set(jnp.where(changed, _two_bone_knee(new_hip, knee + shift, target, thigh, shin),
+                                              knee + shift))
+        unreachable.append(too_far & changed[:, 0])
     return out, jnp.stack(unreachable)
 
 
@@ -139,14 +143,24 @@ def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings =
     index = np.zeros((2, 4), np.int32)
     for leg, (side, names) in enumerate(LEGS.items()):
         heel, toe = names[4], names[5]
-        delta[leg][:, [0, 2]] = (correction[:, heel] + correction[:, toe]) / np.maximum(1.0, weight[:, heel] + weight[:, toe])[:, None]
+        # The toe has priority: it is the pivot the foot rolls over, so where it is planted it is pinned exactly.
+        delta[leg][:, [0, 2]] = correction[:, toe] + (1.0 - weight[:, toe])[:, None] * correction[:, heel]
         index[leg] = [joints.index(n) for n in names[:4]]
     shift = _root_shift(world, delta, index, settings, fps)
     for leg, names in enumerate(LEGS.values()):  # a foot moves with the body as far as it is not pinned
         delta[leg] += (1.0 - np.minimum(1.0, weight[:, names[4]] + weight[:, names[5]]))[:, None] * shift
-    locked, unreachable = _solve(jnp.asarray(world), jnp.asarray(delta), jnp.asarray(shift), jnp.asarray(index))
-    locked = np.asarray(locked, np.float64)
-    return locked, lock_report(world, locked, joints, shift, np.asarray(unreachable))
+    with _x64():  # a nearly straight knee is ill-conditioned: solve in float64
+        locked, unreachable = _solve(jnp.asarray(world), jnp.asarray(delta), jnp.asarray(shift), jnp.asarray(index))
+        locked, unreachable = np.asarray(locked, np.float64), np.asarray(unreachable)
+    return locked, lock_report(world, locked, joints, shift, unreachable)
+
+
+def _x64():
+    if hasattr(jax, "enable_x64"):
+        return jax.enable_x64(True)
+    from jax.experimental import enable_x64  # pragma: no cover
+
+    return enable_x64()
 
 
 def _root_shift(world, delta, index, settings: LockSettings, fps: float) -> np.ndarray:
@@ -160,7 +174,8 @@ def _root_shift(world, delta, index, settings: LockSettings, fps: float) -> np.n
         vertical = (ankle - hip)[:, 1]
         horizontal_reach = np.sqrt(np.maximum(reach**2 - vertical**2, 0.0))
         dist = np.linalg.norm(offset, axis=-1)
-        excess = np.maximum(dist - horizontal_reach, 0.0)
+        raw = np.linalg.norm((ankle - hip) * np.array([1.0, 0.0, 1.0]), axis=-1)
+        excess = np.maximum(dist - np.maximum(horizontal_reach, raw), 0.0)  # only what the correction adds
         need += offset / np.maximum(dist, 1e-9)[:, None] * excess[:, None]
     shift = gaussian_smooth(need, settings.root_shift_sigma_s * fps)
     length = np.linalg.norm(shift, axis=-1, keepdims=True)
