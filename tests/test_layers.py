@@ -1,7 +1,8 @@
 """The package's layers: no import cycles, no layer importing one above it, and light imports.
 
 Layers, lowest first: ``flows`` (bijectors) and ``hugepages``; ``models`` and ``data``; ``runs`` (run
-directories and configuration); ``evaluation`` and ``synthesis``; ``training``; ``cli``.
+directories and configuration); ``synthesis`` (generation, paths, foot locking, BVH out); ``evaluation`` (which
+scores generated motion, along paths too); ``training``; ``cli``.
 """
 
 import ast
@@ -12,8 +13,8 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "moglow_jax"
-RANK = {"flows": 0, "hugepages": 0, "models": 1, "data": 1, "runs": 2, "evaluation": 3, "synthesis": 3,
-        "training": 4, "cli": 5}
+RANK = {"flows": 0, "hugepages": 0, "models": 1, "data": 1, "runs": 2, "synthesis": 3, "evaluation": 4,
+        "training": 5, "cli": 6}
 
 
 def _module_name(path: Path) -> str:

@@ -7,20 +7,14 @@ import json
 
 import numpy as np
 
-from moglow_jax.data import dataset as D
+from moglow_jax.evaluation.paths import outside, pose_range
+
+__all__ = ["outside", "report", "training_pose_range"]
 
 
 def training_pose_range(cfg, data_dir=None) -> tuple[np.ndarray, np.ndarray]:
     """Per joint coordinate ``(J, 3)``, the [min, max] of the training clips' local poses (metres, root frame)."""
-    settings = cfg.features
-    real = np.concatenate([c.features.poses for c in D.load_split("train", data_dir, settings)])
-    return real.min(0), real.max(0)
-
-
-def outside(poses: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """How far (m) each coordinate of ``poses (..., J, 3)`` lies outside [lo, hi]; 0 inside."""
-    with np.errstate(invalid="ignore"):
-        return np.maximum(poses - hi, lo - poses).clip(0)
+    return pose_range(cfg, data_dir)
 
 
 def report(result: dict, out=None, shown=None) -> None:

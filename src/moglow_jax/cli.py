@@ -93,10 +93,20 @@ def cmd_export(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    if args.paths is not None or args.csv_paths:
+        from .evaluation.paths import evaluate_paths
+
+        names = args.paths if args.paths else ([] if args.csv_paths else None)
+        summary = evaluate_paths(args.runs, args.out, *(() if names is None else (names,)), csv_files=args.csv_paths,
+                                 frames=args.path_frames, samples=args.samples, temperature=args.temperature,
+                                 seed=args.seed, rollout_frames=args.rollout_frames, data_dir=args.data,
+                                 split=args.split, start=args.start, lock=not args.no_foot_locking)
+        print(json.dumps({"paths": summary["paths"], "rows": len(summary["rows"]), "out": args.out}, indent=2))
+        return 0
     from .evaluation.evaluate import evaluate_runs
 
     out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed,
-                        args.temperature, args.on_mismatch)
+                        args.temperature, args.on_mismatch, lock=not args.no_foot_locking)
     print(json.dumps(out["summary"], indent=2))
     return 0
 
@@ -173,6 +183,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale of the sampled latents (default 1.0; the deterministic LSTM ignores it)")
     e.add_argument("--max-clips", type=int, default=0, help="limit the clips (0: all)")
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--no-foot-locking", action="store_true", help="skip the metrics after foot locking (*_locked)")
+    e.add_argument("--paths", nargs="*", default=None, metavar="PATH",
+                   help="evaluate along paths instead of a split's controls: straight circle figure-eight stop-and-go "
+                        "(no names: all four), at walking and running speeds, next to the split's real clips")
+    e.add_argument("--csv-paths", nargs="*", default=[], metavar="CSV", help="CSV files of waypoints 'x,z' as more paths")
+    e.add_argument("--path-frames", type=int, default=400, help="frames per sample along each path (default 400)")
+    e.add_argument("--rollout-frames", type=int, default=10_000,
+                   help="frames of one long rollout per path and speed (non-finite frames, poses outside the data; 0: none)")
+    e.add_argument("--start", choices=("mean", "real"), default="mean",
+                   help="start each path from the mean pose (default) or from a real clip's first frames")
     e.set_defaults(func=cmd_evaluate)
 
     d = sub.add_parser("download", help="fetch the Bandai-Namco dataset 2 (verified, resumable)")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import jax
@@ -45,8 +46,9 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mism
     return clips
 
 
-def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[np.ndarray]:
-    """Local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of each clip.
+def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[tuple]:
+    """Per clip: local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip and their sampled contacts
+    ``(S, F - tau, 4)`` (``None`` for a model without them).
 
     The autoregressive models roll out every clip's ``samples`` characters in one batch (one compiled rollout
     for the whole evaluation): controls after a clip's end repeat its last control, and, the rollout being
@@ -68,26 +70,45 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         rolled = jax.jit(lambda p, k: spec.rollout(m, p, k, controls, x0, temperature, n))(params, jax.random.PRNGKey(seed))
         rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
         outs = [rolled[i, :, tau - m.tau : len(c) - m.tau] for i, c in enumerate(cs)]
-    return [normaliser.joints_and_contacts(np.asarray(out, np.float64))[0] for out in outs]
+    return [normaliser.joints_and_contacts(np.asarray(out, np.float64)) for out in outs]
 
 
-def _motion_metrics(worlds: list[np.ndarray], fps: float, toes) -> dict:
+def motion_metrics(worlds: list[np.ndarray], fps: float, toes, suffix: str = "") -> dict:
+    """Skating, contact speed, stance fraction and jerk over clips ``[(F, J, 3), ...]`` (keys end in ``suffix``)."""
     sk = [M.foot_skating(w, fps, toes) for w in worlds]
     pairs = sum(s["contact_pairs"] for s in sk)
-    return {
+    frames = [len(w) - 1 for w in worlds]
+    out = {
         "skate_fraction": float(sum(s["skate_fraction"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / max(pairs, 1)),
         "contact_speed_ms": (float(sum(s["contact_speed_ms"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / pairs)
                              if pairs else float("nan")),
+        "stance_fraction": float(np.average([M.stance_fraction(w, fps, toes) for w in worlds], weights=frames)),
         "jerk_ms3": float(np.mean([M.jerk(w, fps) for w in worlds])),
     }
+    return {k + suffix: v for k, v in out.items()}
+
+
+NAN_MOTION = {k: float("nan") for k in ("skate_fraction", "contact_speed_ms", "stance_fraction", "jerk_ms3")}
+
+
+def locked_metrics(worlds: list[np.ndarray], contacts: list, joints, fps: float, toes) -> dict:
+    """The motion metrics after foot locking (``*_locked``), with the largest root shift and bone stretch."""
+    from ..synthesis.foot_locking import lock_feet
+
+    done = [lock_feet(w, joints, fps, c) for w, c in zip(worlds, contacts)]
+    out = motion_metrics([d[0] for d in done], fps, toes, "_locked")
+    out["root_shift_max_m"] = float(max(d[1]["root_shift_max_m"] for d in done))
+    out["bone_stretch_max"] = float(max(d[1]["bone_stretch_max"] for d in done))
+    return out
 
 
 def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samples=3, max_clips=0, seed=0,
-                  temperature: float = 1.0, on_mismatch: str = "stop") -> dict:
+                  temperature: float = 1.0, on_mismatch: str = "stop", lock: bool = True) -> dict:
     """``temperature`` scales every sampled latent (MoGlow, the fixed-length model and the Gaussian LSTM);
     the deterministic LSTM ignores it. ``bvh_dir``: a folder of the user's BVH files instead of a split, each
     checked against the runs' skeleton (:mod:`moglow_jax.data.folders`); ``on_mismatch``: ``stop`` at a file that
-    does not fit, or ``skip`` it with a warning."""
+    does not fit, or ``skip`` it with a warning. Clips too short to score are named in ``left_out`` (and warned
+    about). ``lock``: also the metrics after foot locking (``*_locked``)."""
     if not (math.isfinite(temperature) and temperature >= 0):
         raise ValueError(f"evaluate: temperature must be a finite number >= 0, got {temperature}")
     out_dir = Path(out_dir)
@@ -102,13 +123,21 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     skeleton = Run(loaded[0][0]).skeleton() if bvh_dir else None
     clips = _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton, on_mismatch)
     tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10
-    toes = [clips[0].features.skeleton.pose_joints.index(n) for n in ("Toes_L", "Toes_R")]
+    joints = list(clips[0].features.skeleton.pose_joints)
+    toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
     long_clips = [c for c in clips if c.features.num_frames >= tau + 16]
+    left_out = [{"file": c.name, "why": f"{c.features.num_frames} frames at {cfg0.fps:g} fps; the motion metrics need "
+                 f"at least {tau + 16} (tau = {tau} frames of context and 16 generated)"}
+                for c in clips if c.features.num_frames < tau + 16]
+    for item in left_out:
+        warnings.warn(f"evaluate: left out {item['file']}: {item['why']}", stacklevel=2)
+    if not long_clips:
+        raise ValueError(f"evaluate: no clip is long enough to score ({len(left_out)} left out: {left_out[:3]})")
     real_worlds = [place_poses(c.features.poses[tau:], c.features.root[tau:]) for c in long_clips]
     # The real row's "diversity" is the spread of real clips with similar controls (the ceiling for a model's).
     parts = [[getattr(c.features, k)[tau:] for c in long_clips] for k in ("poses", "root", "controls")]
     spread = M.similar_control_spread(*parts, place_poses, SPREAD_FRAMES, max(samples, 2))
-    table = {"real data": {**_motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
+    table = {"real data": {**motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
                            "diversity_m": spread["spread_m"], "similar_control_distance": spread["control_distance"],
                            "frechet_kinetic": None}}
     real_feats = np.stack([M.kinetic_features(w, cfg0.fps) for w in real_worlds])
@@ -126,9 +155,9 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         else:
             row["nll_nats_per_dim"] = row["bits_per_frame"] = None
         row["nll_windows"] = int(len(windows["poses"]))
-        gen_worlds, divs, nonfinite = [], [], 0
+        gen_worlds, gen_contacts, divs, nonfinite = [], [], [], 0
         generated = _generate(cfg, params, normaliser, long_clips, samples, seed, tau, temperature)
-        for clip, poses in zip(long_clips, generated):
+        for clip, (poses, contacts) in zip(long_clips, generated):
             worlds = np.stack([place_poses(p, clip.features.root[tau:]) for p in poses])
             # A diverged sample (inf or NaN joints) is counted and left out of the motion metrics, which
             # would otherwise all be NaN; the count is reported next to them.
@@ -136,17 +165,19 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
             nonfinite += int((~finite).sum())
             if finite.any():
                 gen_worlds.append(worlds[finite][0])
+                gen_contacts.append(None if contacts is None else contacts[finite][0])
                 divs.append(M.diversity(worlds[finite]))
         row["nonfinite_samples"] = nonfinite
         row["samples_total"] = samples * len(long_clips)
-        row.update(_motion_metrics(gen_worlds, cfg.fps, toes) if gen_worlds else
-                   {"skate_fraction": float("nan"), "contact_speed_ms": float("nan"), "jerk_ms3": float("nan")})
+        row.update(motion_metrics(gen_worlds, cfg.fps, toes) if gen_worlds else NAN_MOTION)
+        if gen_worlds and lock:
+            row.update(locked_metrics(gen_worlds, gen_contacts, joints, cfg.fps, toes))
         row["diversity_m"] = float(np.nanmean(divs)) if samples > 1 and divs else float("nan")
         row["frechet_kinetic"] = (M.frechet_distance(real_feats, np.stack([M.kinetic_features(w, cfg.fps) for w in gen_worlds]))
                                   if gen_worlds else float("nan"))
         table[name] = row
     summary = {"split": bvh_dir or split, "clips": len(long_clips), "samples_per_clip": samples, "temperature": temperature,
-               "table": table,
+               "table": table, "left_out": left_out,
                "thresholds": {"contact_height_m": M.CONTACT_HEIGHT_M, "skate_speed_ms": M.SKATE_SPEED_MS}}
     (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
     _report(out_dir, summary)
@@ -165,7 +196,9 @@ def _report(out_dir: Path, summary: dict) -> None:
 
     cols = [("nll_nats_per_dim", "NLL (nats/dim)"), ("bits_per_frame", "bits/frame"), ("skate_fraction", "skating fraction"),
             ("contact_speed_ms", "contact speed (m/s)"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
-            ("frechet_kinetic", "Fréchet kinetic")]
+            ("frechet_kinetic", "Fréchet kinetic"), ("stance_fraction", "stance fraction"),
+            ("skate_fraction_locked", "skating, locked"), ("contact_speed_ms_locked", "contact speed, locked"),
+            ("root_shift_max_m", "root shift (m)")]
     lines = [f"# Evaluation on {summary['split']} ({summary['clips']} clips, {summary['samples_per_clip']} samples each, "
              f"temperature {summary.get('temperature', 1.0)})", "",
              "| model | " + " | ".join(c[1] for c in cols) + " | non-finite samples |", "|---" * (len(cols) + 2) + "|"]

@@ -5,6 +5,8 @@
   planted in this data) in both; the pair skates when the toe's horizontal speed exceeds
   :data:`SKATE_SPEED_MS` (0.25 m/s; 95% of real contact pairs are slower). Reported: the fraction of contact
   pairs that skate, and the mean horizontal speed over contact pairs (m/s).
+* Stance fraction: the share of frames (over both toes) in which a toe's horizontal speed is below
+  :data:`SKATE_SPEED_MS`: about half of a real walk's frames; a gliding character has almost none.
 * Jerk: mean magnitude of the third time-derivative of joint positions (m/s^3), finite differences.
 * Diversity: mean over frames and joints of the standard deviation across samples drawn for the same
   controls (m); 0 for a deterministic model.
@@ -32,6 +34,13 @@ def foot_skating(world: np.ndarray, fps: float, toe_indices) -> dict:
     speeds, skating = np.concatenate(speeds), np.concatenate(skating)
     return {"contact_pairs": int(len(speeds)), "skate_fraction": float(skating.mean()) if len(speeds) else float("nan"),
             "contact_speed_ms": float(speeds.mean()) if len(speeds) else float("nan")}
+
+
+def stance_fraction(world: np.ndarray, fps: float, toe_indices) -> float:
+    if len(world) < 2:
+        return float("nan")
+    v = np.linalg.norm(np.diff(world[:, list(toe_indices)][..., [0, 2]], axis=0), axis=-1) * fps
+    return float((v < SKATE_SPEED_MS).mean())
 
 
 def jerk(world: np.ndarray, fps: float) -> float:
