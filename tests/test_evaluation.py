@@ -25,6 +25,16 @@ def test_foot_skating_detects_sliding_contacts():
     assert M.foot_skating(world, fps, [0, 1])["contact_pairs"] == 0
 
 
+def test_stance_fraction_counts_slow_toe_frames():
+    fps = 20.0
+    world = np.zeros((41, 2, 3))
+    world[:, 0, 2] = np.arange(41) * 1.0 / fps  # toe 0 moves at 1 m/s throughout
+    world[20:, 1, 2] = np.arange(21) * 0.1 / fps  # toe 1 stands for 20 frames, then creeps at 0.1 m/s: still slow
+    assert M.stance_fraction(world, fps, [0, 1]) == pytest.approx(0.5)
+    world[30:, 1, 2] += np.arange(11) * 0.5 / fps  # then 0.6 m/s for the last 10 frame pairs
+    assert M.stance_fraction(world, fps, [0, 1]) == pytest.approx(30 / 80)
+
+
 def test_jerk_of_a_cubic_is_six_times_its_coefficient():
     fps = 30.0
     t = np.arange(50) / fps
@@ -62,7 +72,7 @@ def test_spread_of_real_clips_with_similar_controls():
     two = M.similar_control_spread([pose, pose + offset], [root, root], [ctrl, ctrl], identity, segment=32, group=2)
     # Two samples 0.5 m apart: each 0.25 m from their mean, times the sqrt(2 / 1) small-sample correction.
     np.testing.assert_allclose(two["spread_m"], 0.25 * np.sqrt(2), rtol=1e-12)
-    assert two["control_distance"] == 0.0 and two["pieces"] == 8
+    assert two["control_distance"] == pytest.approx(0.0, abs=1e-6) and two["pieces"] == 8  # float rounding: ~1e-8
     # Neighbours are the nearest controls of *other* clips: the far clip is never a neighbour of the first two.
     three = M.similar_control_spread([pose, pose + offset, 100 + pose], [root] * 3, [ctrl, ctrl, far], identity, 32, 2)
     # Its own 4 pieces pair with one of theirs (173 m away: 122 m of spread); theirs still pair with each other (0.35 m).
@@ -97,6 +107,10 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     assert 0.0 <= table["real data"]["skate_fraction"] < 0.2
     assert table["real data"]["diversity_m"] > 0.0  # real clips with similar controls differ
     assert "| real data |" in (out / "report.md").read_text()
+    moglow_row = table["moglow (moglow)"]
+    assert 0.3 < table["real data"]["stance_fraction"] < 0.8 and 0.0 <= moglow_row["stance_fraction"] <= 1.0
+    assert moglow_row["root_shift_max_m"] <= 0.05 + 1e-9 and moglow_row["bone_stretch_max"] < 1e-6
+    assert moglow_row["skate_fraction_locked"] <= moglow_row["skate_fraction"] + 0.05
     # A folder of the user's own files: a renamed joint stops the command with the file named, or is skipped.
     from dataclasses import replace
 
@@ -110,10 +124,29 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     renamed = [replace(j, name="Toe_L") if j.name == "Toes_L" else j for j in src.joints]
     write_bvh(BVH(renamed, src.frame_time, src.motion[:150]), folder / "b_other_rig.bvh")
     (folder / "a_walk.bvh.tmp").write_text("a temporary")
+    write_bvh(BVH(src.joints, src.frame_time, src.motion[:31]), folder / "c_short.bvh")  # 20 frames at 20 fps
     base = ["evaluate", "--runs", runs[0], "--bvh-dir", str(folder), "--samples", "2", "--out", str(tmp_path / "e2")]
     capsys.readouterr()
     assert cli.main(base) == 2
     err = capsys.readouterr().err
     assert "b_other_rig.bvh: does not fit the model's skeleton: missing joints ['Toes_L']" in err
-    assert cli.main(base + ["--on-mismatch", "skip"]) == 0, capsys.readouterr().err
-    assert json.loads((tmp_path / "e2" / "metrics.json").read_text())["clips"] == 1
+    with pytest.warns(UserWarning, match="left out c_short.bvh: 20 frames"):
+        assert cli.main(base + ["--on-mismatch", "skip"]) == 0, capsys.readouterr().err
+    summary = json.loads((tmp_path / "e2" / "metrics.json").read_text())
+    assert summary["clips"] == 1 and [x["file"] for x in summary["left_out"]] == ["c_short.bvh"]
+    assert "c_short.bvh" in (tmp_path / "e2" / "report.md").read_text()
+
+    # Along paths: a built-in one and a CSV file, at both speeds, next to the real clips of the same content.
+    csv = tmp_path / "turn.csv"
+    csv.write_text("x,z\n0,0\n0,3\n3,3\n")
+    assert cli.main(["evaluate", "--runs", runs[0], "--data", str(data_dir), "--split", "val", "--paths", "circle",
+                     "--csv-paths", str(csv), "--path-frames", "40", "--rollout-frames", "60", "--samples", "2",
+                     "--out", str(tmp_path / "paths")]) == 0
+    paths = json.loads((tmp_path / "paths" / "paths.json").read_text())
+    assert [(r["path"], r["content"]) for r in paths["rows"]] == [("circle", "walk"), ("turn.csv", "walk"),
+                                                                   ("circle", "run"), ("turn.csv", "run")]
+    assert 0.3 < paths["real"]["walk"]["stance_fraction"] < 0.8 and paths["real"]["run"]["clips"] > 0
+    for row in paths["rows"]:
+        assert row["frames"] == 40 and row["rollout_frames"] == 60 and 0.0 <= row["stance_fraction"] <= 1.0
+        assert row["rollout_nonfinite_frames"] + row["rollout_frames_outside_5cm"] <= 60
+    assert cli.main(["evaluate", "--runs", runs[1], "--paths", "spiral", "--out", str(tmp_path / "p2")]) == 2

@@ -207,6 +207,8 @@ def _report(out_dir: Path, summary: dict) -> None:
         lines.append(f"| {name} | " + " | ".join(_fmt(row.get(k), 1 if k == "bits_per_frame" else 3) for k,
                                                  _ in cols) + f" | {bad} |")
     t = summary["thresholds"]
+    if summary.get("left_out"):
+        lines += ["", "Left out: " + "; ".join(f"{x['file']} ({x['why']})" for x in summary["left_out"])]
     lines += ["", f"Foot contact: toe height < {t['contact_height_m']} m in consecutive frames; skating: horizontal toe speed > "
               f"{t['skate_speed_ms']} m/s. See `moglow_jax/evaluation/metrics.py` for every definition.", "",
               "![metrics](metrics.png)"]

@@ -102,12 +102,15 @@ def _solve(world, delta, shift, leg_index):
         shin = jnp.linalg.norm(ankle - knee, axis=-1)
         new_hip = hip + shift
         target = ankle + delta[leg]
-        # A leg already straighter than that in the input keeps its own length: locking never pulls a foot in.
-        reach = jnp.maximum(0.9999 * (thigh + shin), jnp.linalg.norm(ankle - hip, axis=-1))
+        # The ankle must stay within the leg's reach, [|thigh - shin|, thigh + shin] from the hip; a leg already
+        # straighter (or more folded) than that in the input keeps its own extent: locking never forces a leg.
+        raw = jnp.linalg.norm(ankle - hip, axis=-1)
+        reach = jnp.maximum(0.9999 * (thigh + shin), raw)
+        fold = jnp.minimum(1.0001 * jnp.abs(thigh - shin), raw)
         offset = target - new_hip
         dist = jnp.linalg.norm(offset, axis=-1)
-        too_far = dist > reach
-        target = jnp.where(too_far[:, None], new_hip + offset * (reach / jnp.maximum(dist, 1e-9))[:, None], target)
+        too_far = (dist > reach) | (dist < fold)
+        target = new_hip + offset * (jnp.clip(dist, fold, reach) / jnp.maximum(dist, 1e-12))[:, None]
         moved = target - ankle  # the foot's actual translation
         out = out.at[:, ankle_i].set(target)
         out = out.at[:, toe_i].set(world[:, toe_i] + moved)
