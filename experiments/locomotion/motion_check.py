@@ -1,4 +1,5 @@
-"""Motion metrics of a sampled walk (``samples.npz`` from ``moglow-jax sample``) next to the real clips'.
+"""Motion metrics of a sampled walk (``samples.npz`` from ``moglow-jax sample``: raw and foot-locked) next to the
+real walks' (walk and turn clips of a split).
 
     python experiments/locomotion/motion_check.py outputs/demo/sample/samples.npz --real-split val
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from moglow_jax.data import dataset as D
 from moglow_jax.data.features import place_poses
-from moglow_jax.evaluation import metrics as M
+from moglow_jax.evaluation.evaluate import motion_metrics
 
 
 def main(argv=None) -> int:
@@ -30,25 +31,24 @@ def main(argv=None) -> int:
     toes = [joints.index("Toes_L"), joints.index("Toes_R")]
     fps = float(z["fps"])
     rows = []
-    for world in z["world_positions"]:
-        finite = np.isfinite(world).all(axis=(1, 2))
-        w = world[args.skip_frames:]
-        row = {"frames": int(len(world)), "nonfinite_frames": int((~finite).sum())}
-        if finite.all():
-            row.update({k: v for k, v in M.foot_skating(w, fps, toes).items()})
-            row["jerk_ms3"] = M.jerk(w, fps)
-        rows.append(row)
-    clips = D.load_split(args.real_split, args.data)
-    real = [place_poses(c.features.poses, c.features.root) for c in clips]
-    sk = [M.foot_skating(w, fps, toes) for w in real]
-    pairs = sum(s["contact_pairs"] for s in sk)
-    real_row = {"skate_fraction": sum(s["skate_fraction"] * s["contact_pairs"] for s in sk if s["contact_pairs"]) / pairs,
-                "jerk_ms3": float(np.mean([M.jerk(w, fps) for w in real]))}
-    out = {"samples": rows, "real": real_row,
-           "skate_ratio_to_real": [r.get("skate_fraction", float("nan")) / real_row["skate_fraction"] for r in rows]}
+    for key in ("world_positions", "world_positions_locked"):
+        if key not in z:
+            continue
+        for world in z[key]:
+            finite = np.isfinite(world).all(axis=(1, 2))
+            row = {"motion": key, "frames": int(len(world)), "nonfinite_frames": int((~finite).sum())}
+            if finite.all():
+                row.update(motion_metrics([world[args.skip_frames:]], fps, toes))
+            rows.append(row)
+    clips = [c for c in D.load_split(args.real_split, args.data) if c.content != "run"]
+    real = motion_metrics([place_poses(c.features.poses, c.features.root) for c in clips], fps, toes)
+    ratio = lambda r, k: r.get(k, float("nan")) / real[k]
+    out = {"npz": args.npz, "samples": rows, "real_walks": real,
+           "ratio_to_real": [{"motion": r["motion"], **{k: ratio(r, k) for k in ("stance_fraction", "skate_fraction",
+                                                                              "contact_speed_ms", "jerk_ms3")}}
+                             for r in rows]}
     print(json.dumps(out, indent=2))
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

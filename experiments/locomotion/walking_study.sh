@@ -25,10 +25,10 @@ case "${1:-rows}" in
   rows)
     P="${ROW_PRESET:-demo}"
     train "$P" "$P-base" --set steps=1500
+    train "$P" "$P-dropout" --set steps=1500 --set dropout=0.7
+    train "$P" "$P-lstm" --set steps=1500 --set network=lstm --set num_layers=2
     train "$P" "$P-no_contacts" --set steps=1500 --set foot_contacts=false
     train "$P" "$P-previous_control" --set steps=1500 --set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125
-    train "$P" "$P-lstm" --set steps=1500 --set network=lstm --set num_layers=2
-    train "$P" "$P-dropout" --set steps=1500 --set dropout=0.7
     train "$P" "$P-lookahead" --set steps=1500 --set lookahead=5
     ;;
   *) echo "usage: $0 main|rows" >&2; exit 2 ;;

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .bvh import read_bvh
-from .features import CONTACT_JOINTS, LEGACY_FEATURES, FeatureSettings, Features, Skeleton, bvh_features, mirror, time_reverse
+from .features import CONTACT_JOINTS, LEGACY_FEATURES, Features, FeatureSettings, Skeleton, bvh_features, mirror, time_reverse
 
 __all__ = ["FeatureSettings", "LEGACY_FEATURES"]  # re-exported: the settings are the dataset's as much as the featuriser's
 FEATURE_VERSION = 2
@@ -100,7 +100,7 @@ def clips_from_bvhs(items, settings: FeatureSettings, skeleton: Skeleton) -> lis
     return clips
 
 
-def load_clips(files: list[Path], settings: FeatureSettings = FeatureSettings(), cache: bool = True) -> list[Clip]:
+def load_clips(files: list[Path], settings: FeatureSettings = DEFAULT_FEATURES, cache: bool = True) -> list[Clip]:
     """Featurise BVH files (any folder), through the cache."""
     files = [Path(f) for f in files]
     cache_file = _cache_dir() / f"features-{_cache_key(files, settings)}.npz" if cache else None
@@ -158,7 +158,7 @@ def _read_cache(path: Path, files: list[Path], settings: FeatureSettings) -> lis
         ]
 
 
-def load_split(split: str, data_dir=None, settings: FeatureSettings = FeatureSettings(), cache: bool = True) -> list[Clip]:
+def load_split(split: str, data_dir=None, settings: FeatureSettings = DEFAULT_FEATURES, cache: bool = True) -> list[Clip]:
     return load_clips(split_files(data_dir, split), settings, cache)
 
 

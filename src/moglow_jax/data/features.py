@@ -194,6 +194,8 @@ class FeatureSettings:
     contacts: bool = True
 
 
+#: MoGlow's features (the default everywhere).
+DEFAULT_FEATURES = FeatureSettings()
 #: The features of runs saved before the root's ground track was smoothed and contacts were added.
 LEGACY_FEATURES = FeatureSettings(20.0, heading_sigma_s=0.125, root_sigma_s=0.0, contacts=False)
 

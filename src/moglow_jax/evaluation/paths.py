@@ -150,11 +150,16 @@ def _report(path: Path, summary: dict) -> None:
             ("skate_fraction_locked", "skating, locked"), ("contact_speed_ms_locked", "contact speed, locked"),
             ("root_shift_max_m", "root shift (m)"), ("rollout_fraction_outside_5cm", "10k rollout: > 5 cm outside"),
             ("rollout_nonfinite_frames", "10k rollout: non-finite")]
-    fmt = lambda v: "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else (f"{v:.3f}" if isinstance(v, float) else str(v))
+    def fmt(v):
+        if v is None or (isinstance(v, float) and not np.isfinite(v)):
+            return "–"
+        return f"{v:.3f}" if isinstance(v, float) else str(v)
+
     lines = [f"# Paths ({summary['split']} split for the real rows)", "",
              "| run | path | speed (m/s) | " + " | ".join(c for _, c in cols) + " |", "|---" * (len(cols) + 3) + "|"]
     for content, real in summary["real"].items():
-        lines.append(f"| real {content} clips ({real['clips']}) | – | – | " + " | ".join(fmt(real.get(k)) for k, _ in cols) + " |")
+        cells = " | ".join(fmt(real.get(k)) for k, _ in cols)
+        lines.append(f"| real {content} clips ({real['clips']}) | – | – | {cells} |")
     for r in summary["rows"]:
         lines.append(f"| {r['run']} | {r['path']} | {r['speed_ms']} | " + " | ".join(fmt(r.get(k)) for k, _ in cols) + " |")
     path.write_text("\n".join(lines) + "\n")

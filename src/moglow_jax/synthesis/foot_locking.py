@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..data.features import CONTACT_JOINTS, foot_contacts, gaussian_smooth, Skeleton
+from ..data.features import CONTACT_JOINTS, Skeleton, foot_contacts, gaussian_smooth
 
 #: Per foot: hip, knee, ankle (heel) and toe joints, and the indices of its heel and toe in ``CONTACT_JOINTS``.
 LEGS = {side: (f"UpperLeg_{side}", f"LowerLeg_{side}", f"Foot_{side}", f"Toes_{side}",
@@ -144,7 +144,7 @@ def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings =
     correction = (pins - contact_pos[:, :, [0, 2]]) * weight[:, :, None]
     delta = np.zeros((2, len(world), 3))
     index = np.zeros((2, 4), np.int32)
-    for leg, (side, names) in enumerate(LEGS.items()):
+    for leg, names in enumerate(LEGS.values()):
         heel, toe = names[4], names[5]
         # The toe has priority: it is the pivot the foot rolls over, so where it is planted it is pinned exactly.
         delta[leg][:, [0, 2]] = correction[:, toe] + (1.0 - weight[:, toe])[:, None] * correction[:, heel]
