@@ -18,8 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from .bvh import read_bvh
-from .features import (CONTACT_JOINTS, DEFAULT_FEATURES, LEGACY_FEATURES, Features, FeatureSettings, Skeleton, bvh_features,
-                       mirror, time_reverse)
+from .features import (
+    CONTACT_JOINTS,
+    DEFAULT_FEATURES,
+    LEGACY_FEATURES,
+    Features,
+    FeatureSettings,
+    Skeleton,
+    bvh_features,
+    mirror,
+    time_reverse,
+)
 
 __all__ = ["FeatureSettings", "LEGACY_FEATURES"]  # re-exported: the settings are the dataset's as much as the featuriser's
 FEATURE_VERSION = 2
