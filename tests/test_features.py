@@ -121,7 +121,9 @@ def test_contacts_follow_their_definition_on_real_clips(clip):
         v[1:-1] = np.hypot(p[2:, 0] - p[:-2, 0], p[2:, 2] - p[:-2, 2]) / 2 * feats.fps
         v[0], v[-1] = np.hypot(*(p[1] - p[0])[[0, 2]]) * feats.fps, np.hypot(*(p[-1] - p[-2])[[0, 2]]) * feats.fps
         limit = 0.14 if joint.startswith("Foot") else 0.065
-        np.testing.assert_array_equal(feats.contacts[:, k], ((p[:, 1] < limit) & (v < 0.25)).astype(float))
+        want = (p[:, 1] < limit) & (v < 0.25)
+        on_the_edge = (np.abs(v - 0.25) < 1e-9) | (np.abs(p[:, 1] - limit) < 1e-9)  # float rounding may go either way
+        np.testing.assert_array_equal(feats.contacts[~on_the_edge, k], want[~on_the_edge].astype(float))
     toes, speed = feats.contacts[:, [1, 3]].mean(), feats.controls[:, 1].mean() * feats.fps
     assert 0.3 < toes < 0.75 if speed < 1.8 else toes < 0.5, (toes, speed)  # walking: about half; running: less
 

@@ -192,7 +192,7 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     from PIL import Image
 
     with Image.open(out / "sample.gif") as gif:
-        assert gif.n_frames == 10  # --render-frames
+        assert gif.n_frames == 5  # --render-frames 10 at 20 fps, shown at 10 frames per second
     assert list(z["joints"][:2]) == ["Hips", "Spine"]  # joint names from the run's skeleton, not a copy
     assert cli.main(["sample", "--run", str(run), "--out", str(out), "--temperature", "-1"]) == 2
     # BVH out: one file per sample on the capture's rig at its 30 fps; `export` turns the npz into the same files.
@@ -209,6 +209,22 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     assert cli.main(["export", "--npz", str(bvh_out / "samples.npz"), "--out", str(tmp_path / "exported")]) == 0
     first, again = read_bvh(files[0]), read_bvh(tmp_path / "exported" / "sample_0.bvh")
     np.testing.assert_allclose(again.motion, first.motion, atol=1e-6)
+    # Foot locking is on by default: the npz keeps the raw samples beside the locked ones (this model has no
+    # contacts, so they are found in the positions), and the BVH files are of the locked motion.
+    z = np.load(bvh_out / "samples.npz")
+    assert z["world_positions_locked"].shape == z["world_positions"].shape and "contacts" not in z
+    assert summary["foot_locking"][0]["bone_stretch_max"] < 1e-6 and summary["foot_locking"][0]["root_shift_max_m"] <= 0.05 + 1e-9
+    assert cli.main(["export", "--npz", str(bvh_out / "samples.npz"), "--out", str(tmp_path / "raw"), "--no-foot-locking"]) == 0
+    from moglow_jax.data.features import resample
+    from moglow_jax.runs import Run
+    from moglow_jax.synthesis.inverse_kinematics import pose_positions
+
+    rig = Run(run).rig()
+    err = lambda bvh, key: np.abs(pose_positions(rig, bvh) - resample(z[key][0], 20.0, 30.0)).mean()
+    raw_bvh = read_bvh(tmp_path / "raw" / "sample_0.bvh")
+    if not np.allclose(z["world_positions"], z["world_positions_locked"], atol=1e-6):
+        assert err(raw_bvh, "world_positions") < err(raw_bvh, "world_positions_locked")
+        assert err(first, "world_positions_locked") < err(first, "world_positions")
     # A run without a saved rig, and an npz without one, say what is missing.
     (run / "rig.json").unlink()
     capsys.readouterr()
@@ -229,7 +245,7 @@ def test_train_step_compiles_once():
     cfg = build_config("tiny", ["hidden=8", "flow_steps=2"])
     opt = make_optimizer(1e-3, 10, 1e-4, 5.0, 100.0)
     step = jax.jit(make_train_step(cfg, opt), donate_argnums=0)
-    poses = jax.random.normal(jax.random.PRNGKey(0), (4, 20, 63))
+    poses = jax.random.normal(jax.random.PRNGKey(0), (4, 20, cfg.model.pose_dim))
     controls = jax.random.normal(jax.random.PRNGKey(1), (4, 20, 3))
     params = moglow.init(cfg.model, jax.random.PRNGKey(2), poses, controls)
     state = {"params": params, "opt_state": opt.init(params), "step": jnp.zeros((), jnp.int32), "key": jax.random.PRNGKey(3)}

@@ -150,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=1, help="independent samples along the same path")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--style", default=None, help="style label for style-conditioned runs")
-    s.add_argument("--render-frames", type=int, default=300, help="frames of the animation to render (default 300)")
+    s.add_argument("--render-frames", type=int, default=300,
+                   help="frames of the motion to animate (default 300: 15 s at 20 fps; the GIF shows 10 per second)")
     s.add_argument("--bvh", action="store_true",
                    help="also write one BVH file per sample on the capture's rig (joint names, hierarchy, units)")
     s.add_argument("--bvh-fps", type=float, default=None, help="frame rate of the BVH files (default: the capture's)")
