@@ -77,3 +77,11 @@ def test_contact_weights_ramp_in_and_out():
     w, run = L.contact_weights(c, blend_frames=3)
     np.testing.assert_allclose(w[4:16, 0], [0, 0.25, 0.5, 0.75, 1, 1, 1, 1, 0.75, 0.5, 0.25, 0])
     assert (run[5:15, 0] == 0).all() and (run[:, 1:] == -1).all()
+
+
+def test_flickering_contacts_are_cleaned():
+    c = np.zeros((16, 1))
+    c[2:6] = c[7:10] = 1  # a one-frame break: filled
+    c[13] = 1  # a one-frame contact: dropped
+    out = L.clean_contacts(c, max_gap=2, min_length=2)
+    np.testing.assert_array_equal(out[:, 0], (np.arange(16) >= 2) & (np.arange(16) < 10))

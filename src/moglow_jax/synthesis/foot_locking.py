@@ -5,7 +5,8 @@ Input: world joint positions ``(F, J, 3)`` (metres, Y up) at ``fps`` and the per
 model samples them (or, for a model without contacts, as :func:`~moglow_jax.data.features.foot_contacts` finds
 them in the positions). Per foot:
 
-1. **Pins.** Every run of contact frames of a joint (heel or toe) gets a pin: the joint's mean ground position
+1. **Pins.** Breaks of up to ``max_gap_frames`` in a contact are filled and contacts shorter than
+   ``min_contact_frames`` dropped (a sample's contacts flicker); then every run of contact frames of a joint (heel or toe) gets a pin: the joint's mean ground position
    ``(x, z)`` over the run.
 2. **Blend.** A weight ``w(t)`` is 1 in the run and falls linearly to 0 over ``blend_frames`` frames on either
    side; the foot's horizontal correction is ``delta = w_toe (pin_toe - p_toe) + (1 - w_toe) w_heel (pin_heel -
@@ -41,8 +42,24 @@ LEGS = {side: (f"UpperLeg_{side}", f"LowerLeg_{side}", f"Foot_{side}", f"Toes_{s
 @dataclass(frozen=True)
 class LockSettings:
     blend_frames: int = 4  # frames over which a pin fades in before a contact and out after it
+    max_gap_frames: int = 2  # a break in a contact this short is filled (sampled contacts flicker)
+    min_contact_frames: int = 2  # a contact shorter than this, after filling, is dropped
     max_root_shift_m: float = 0.05  # the most the body above the feet may move to let a foot reach its pin
     root_shift_sigma_s: float = 0.1  # Gaussian smoothing of that shift over time (seconds)
+
+
+def clean_contacts(contacts: np.ndarray, max_gap: int, min_length: int) -> np.ndarray:
+    """Contacts ``(F, K)`` in {0, 1} with breaks of at most ``max_gap`` frames filled and runs shorter than
+    ``min_length`` frames removed, per joint."""
+    out = np.asarray(contacts) > 0.5
+    for j in range(out.shape[1]):
+        for value, limit in ((False, max_gap), (True, min_length - 1)):  # fill short gaps, then drop short runs
+            c = out[:, j]
+            edges = np.flatnonzero(np.diff(np.concatenate([[False], c == value, [False]]).astype(int)))
+            for a, b in zip(edges[::2], edges[1::2]):
+                if b - a <= limit and (value or (a > 0 and b < len(c))):  # a gap must lie between two contacts
+                    c[a:b] = not value
+    return out.astype(np.float64)
 
 
 def contact_weights(contacts: np.ndarray, blend_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -138,6 +155,7 @@ def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings =
     contacts = np.asarray(contacts, np.float64)
     if contacts.shape != (len(world), len(CONTACT_JOINTS)):
         raise ValueError(f"lock_feet: contacts must have shape ({len(world)}, {len(CONTACT_JOINTS)}), got {contacts.shape}")
+    contacts = clean_contacts(contacts, settings.max_gap_frames, settings.min_contact_frames)
     weight, run = contact_weights(contacts, settings.blend_frames)
     contact_pos = world[:, [joints.index(n) for n in CONTACT_JOINTS]]
     pins = _pins(contact_pos, contacts, run)
