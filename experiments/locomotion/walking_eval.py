@@ -72,5 +72,31 @@ def main(argv=None) -> int:
     return 0
 
 
+
+def table(files) -> str:
+    """Markdown rows of the study (one per run and temperature) from the JSON files this script wrote."""
+    keys = [("stance_fraction", "stance"), ("skate_fraction", "skating"), ("contact_speed_ms", "contact m/s"),
+            ("jerk_ms3", "jerk"), ("frechet_kinetic", "FKD"), ("skate_fraction_locked", "skating locked"),
+            ("contact_speed_ms_locked", "contact m/s locked")]
+    head = "| run | steps | T | NLL (nats/dim) | " + " | ".join(f"controls: {b}" for _, b in keys[:5]) + " | " + \
+        " | ".join(f"paths: {b}" for _, b in keys) + " |"
+    lines, real = [head, "|---" * (4 + 5 + len(keys)) + "|"], None
+    fmt = lambda v: "–" if v is None or v != v else f"{v:.3f}"
+    for f in files:
+        result = json.loads(Path(f).read_text())
+        real = real or result["real"]
+        for r in result["rows"]:
+            lines.append(f"| {r['run']} | {r['step']} | {r['temperature']} | {fmt(r['nll_nats_per_dim'])} | "
+                         + " | ".join(fmt(r["controls"].get(k)) for k, _ in keys[:5]) + " | "
+                         + " | ".join(fmt(r["paths"].get(k)) for k, _ in keys) + " |")
+    if real:
+        lines.insert(2, "| real clips | – | – | – | " + " | ".join(fmt(real["controls"].get(k)) for k, _ in keys[:5]) + " | "
+                     + " | ".join(fmt(real["paths"].get(k)) for k, _ in keys[:4]) + " | – | – | – |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--table"]:  # walking_eval.py --table FILE...: the README's rows
+        print(table(sys.argv[2:]))
+        raise SystemExit(0)
     raise SystemExit(main())
