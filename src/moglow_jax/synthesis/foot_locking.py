@@ -6,8 +6,8 @@ model samples them (or, for a model without contacts, as :func:`~moglow_jax.data
 them in the positions). Per foot:
 
 1. **Pins.** Breaks of up to ``max_gap_frames`` in a contact are filled and contacts shorter than
-   ``min_contact_frames`` dropped (a sample's contacts flicker); then every run of contact frames of a joint (heel or toe) gets a pin: the joint's mean ground position
-   ``(x, z)`` over the run.
+   ``min_contact_frames`` dropped (a sample's contacts flicker); then every run of contact frames of a joint
+   (heel or toe) gets a pin: the joint's mean ground position ``(x, z)`` over the run.
 2. **Blend.** A weight ``w(t)`` is 1 in the run and falls linearly to 0 over ``blend_frames`` frames on either
    side; the foot's horizontal correction is ``delta = w_toe (pin_toe - p_toe) + (1 - w_toe) w_heel (pin_heel -
    p_heel)``: the toe, the pivot the foot rolls over, has priority, so a planted toe is pinned exactly and the heel
