@@ -48,16 +48,25 @@ def outside(poses: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def _pieces(worlds, fps):
-    return np.stack([M.kinetic_features(w[s : s + PIECE_FRAMES], fps) for w in worlds
-                     for s in range(0, len(w) - PIECE_FRAMES + 1, PIECE_FRAMES)])
+    """Kinetic features of every whole :data:`PIECE_FRAMES`-frame piece (none for shorter motion: the Fréchet
+    distance is then NaN)."""
+    out = [M.kinetic_features(w[s : s + PIECE_FRAMES], fps) for w in worlds
+           for s in range(0, len(w) - PIECE_FRAMES + 1, PIECE_FRAMES)]
+    return np.stack(out) if out else np.zeros((0, 2 * worlds[0].shape[1]))
+
+
+_compiled: dict = {}  # one compiled rollout per model configuration; every path of one length reuses it
 
 
 def _rollout(cfg, params, normaliser, controls: np.ndarray, x0: np.ndarray, temperature: float, seed: int):
     """Joints ``(B, F, J, 3)`` and contacts for controls ``(B, F, C)`` (world units), frames after ``tau``."""
     m, spec = cfg.model, registry.spec(cfg.model_type)
+    key = (cfg.model_type, m)
+    if key not in _compiled:
+        _compiled[key] = jax.jit(lambda p, k, c, x0, t, n: spec.rollout(m, p, k, c, x0, t, n), static_argnums=(4, 5))
     c = jnp.asarray(normaliser.controls(controls).astype(np.float32))
     n = controls.shape[1] - m.tau - m.lookahead
-    z = jax.jit(lambda p, k: spec.rollout(m, p, k, c, jnp.asarray(x0), temperature, n))(params, jax.random.PRNGKey(seed))
+    z = _compiled[key](params, jax.random.PRNGKey(seed), c, jnp.asarray(x0), float(temperature), int(n))
     return normaliser.joints_and_contacts(np.asarray(z, np.float64))
 
 
