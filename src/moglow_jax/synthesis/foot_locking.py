@@ -39,6 +39,9 @@ LEGS = {side: (f"UpperLeg_{side}", f"LowerLeg_{side}", f"Foot_{side}", f"Toes_{s
                CONTACT_JOINTS.index(f"Foot_{side}"), CONTACT_JOINTS.index(f"Toes_{side}")) for side in ("L", "R")}
 
 
+PAD_FRAMES = 128
+
+
 @dataclass(frozen=True)
 class LockSettings:
     blend_frames: int = 4  # frames over which a pin fades in before a contact and out after it
@@ -170,9 +173,15 @@ def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings =
     shift = _root_shift(world, delta, index, settings, fps)
     for leg, names in enumerate(LEGS.values()):  # a foot moves with the body as far as it is not pinned
         delta[leg] += (1.0 - np.minimum(1.0, weight[:, names[4]] + weight[:, names[5]]))[:, None] * shift
+    # Frames padded (edge values, cropped after) to a multiple of PAD_FRAMES: clips of many lengths share a few
+    # compiled programs.
+    f = len(world)
+    pad = [(0, -f % PAD_FRAMES)]
+    padded = [np.pad(world, pad + [(0, 0), (0, 0)], mode="edge"), np.pad(delta, [(0, 0)] + pad + [(0, 0)], mode="edge"),
+              np.pad(shift, pad + [(0, 0)], mode="edge")]
     with _x64():  # a nearly straight knee is ill-conditioned: solve in float64
-        locked, unreachable = _solve(jnp.asarray(world), jnp.asarray(delta), jnp.asarray(shift), jnp.asarray(index))
-        locked, unreachable = np.asarray(locked, np.float64), np.asarray(unreachable)
+        locked, unreachable = _solve(*(jnp.asarray(a) for a in padded), jnp.asarray(index))
+        locked, unreachable = np.asarray(locked, np.float64)[:f], np.asarray(unreachable)[:, :f]
     return locked, lock_report(world, locked, joints, shift, unreachable)
 
 
