@@ -57,7 +57,7 @@ def test_planted_feet_stay_still_and_bones_keep_their_length(walk):
     shift = np.linalg.norm(locked[:, hips] - skating[:, hips], axis=-1)
     assert shift.max() <= 0.05 + 1e-6 and report["root_shift_max_m"] == pytest.approx(shift.max(), abs=1e-6)
     assert report["bone_stretch_max"] < 1e-5
-    np.testing.assert_allclose(locked[..., 1], skating[..., 1] + 0 * locked[..., 1], atol=0.05)  # heights barely move
+    np.testing.assert_allclose(locked[..., 1], skating[..., 1], atol=0.05)  # heights barely move
 
 
 def test_without_contacts_nothing_moves_and_bad_input_is_named(walk):

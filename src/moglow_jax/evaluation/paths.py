@@ -131,7 +131,7 @@ def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), sp
                     row.update(_long_rollout(cfg, params, normaliser, route, csv_file, speed, rollout_frames,
                                              x0[:1], temperature, seed, lo, hi))
                 rows.append(row)
-                print(json.dumps({k: v for k, v in row.items()}), flush=True)
+                print(json.dumps(row), flush=True)
     real = {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in real_rows.items()}
     summary = {"split": split, "paths": [r for r, _ in routes], "speeds": speeds, "rows": rows, "real": real,
                "thresholds": {"skate_speed_ms": M.SKATE_SPEED_MS, "contact_height_m": M.CONTACT_HEIGHT_M,
