@@ -141,7 +141,7 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     csv.write_text("x,z\n0,0\n0,3\n3,3\n")
     assert cli.main(["evaluate", "--runs", runs[0], "--data", str(data_dir), "--split", "val", "--paths", "circle",
                      "--csv-paths", str(csv), "--path-frames", "40", "--rollout-frames", "60", "--samples", "2",
-                     "--out", str(tmp_path / "paths")]) == 0
+                     "--max-clips", "16", "--out", str(tmp_path / "paths")]) == 0
     paths = json.loads((tmp_path / "paths" / "paths.json").read_text())
     assert [(r["path"], r["content"]) for r in paths["rows"]] == [("circle", "walk"), ("turn.csv", "walk"),
                                                                    ("circle", "run"), ("turn.csv", "run")]

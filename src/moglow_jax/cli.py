@@ -100,7 +100,8 @@ def cmd_evaluate(args) -> int:
         summary = evaluate_paths(args.runs, args.out, *(() if names is None else (names,)), csv_files=args.csv_paths,
                                  frames=args.path_frames, samples=args.samples, temperature=args.temperature,
                                  seed=args.seed, rollout_frames=args.rollout_frames, data_dir=args.data,
-                                 split=args.split, start=args.start, lock=not args.no_foot_locking)
+                                 split=args.split, start=args.start, lock=not args.no_foot_locking,
+                                 max_clips=args.max_clips)
         print(json.dumps({"paths": summary["paths"], "rows": len(summary["rows"]), "out": args.out}, indent=2))
         return 0
     from .evaluation.evaluate import evaluate_runs
@@ -182,7 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--samples", type=int, default=3, help="samples per real clip's controls (for diversity)")
     e.add_argument("--temperature", type=float, default=1.0,
                    help="scale of the sampled latents (default 1.0; the deterministic LSTM ignores it)")
-    e.add_argument("--max-clips", type=int, default=0, help="limit the clips (0: all)")
+    e.add_argument("--max-clips", type=int, default=0,
+                   help="limit the clips, spread over the split (0: all); with --paths, the real clips compared with")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--no-foot-locking", action="store_true", help="skip the metrics after foot locking (*_locked)")
     e.add_argument("--paths", nargs="*", default=None, metavar="PATH",

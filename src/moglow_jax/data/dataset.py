@@ -168,8 +168,17 @@ def _read_cache(path: Path, files: list[Path], settings: FeatureSettings) -> lis
         ]
 
 
-def load_split(split: str, data_dir=None, settings: FeatureSettings = DEFAULT_FEATURES, cache: bool = True) -> list[Clip]:
-    return load_clips(split_files(data_dir, split), settings, cache)
+def spread(items: list, n: int) -> list:
+    """``n`` items spread evenly over ``items`` (every ``len // n``-th, the first ``n`` of them); all for ``n`` = 0.
+
+    A split's files are sorted by content and style, so a spread subset keeps clips of every (content, style)."""
+    return list(items)[:: max(1, len(items) // n)][:n] if n else list(items)
+
+
+def load_split(split: str, data_dir=None, settings: FeatureSettings = DEFAULT_FEATURES, cache: bool = True,
+               max_clips: int = 0) -> list[Clip]:
+    """The clips of a split; with ``max_clips``, a :func:`spread` subset (only those files are read)."""
+    return load_clips(spread(split_files(data_dir, split), max_clips), settings, cache)
 
 
 def augment(clips: list[Clip], mirrored: bool = True, reversed_: bool = True) -> list[Clip]:

@@ -40,10 +40,8 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mism
         items = folders.read_folder(bvh_dir, expected, on_mismatch)
         clips = D.clips_from_bvhs(items, settings, Skeleton(tuple(joints)))
     else:
-        clips = D.load_split(split, data_dir, settings)
-    if max_clips:
-        clips = clips[:: max(1, len(clips) // max_clips)][:max_clips]
-    return clips
+        return D.load_split(split, data_dir, settings, max_clips=max_clips)
+    return D.spread(clips, max_clips)
 
 
 def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[tuple]:

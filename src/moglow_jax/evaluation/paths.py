@@ -36,8 +36,10 @@ EXCURSION_M = 0.05
 
 
 def pose_range(cfg, data_dir=None) -> tuple[np.ndarray, np.ndarray]:
-    """Per joint coordinate ``(J, 3)``, the [min, max] of the training clips' local poses (metres, root frame)."""
-    real = np.concatenate([c.features.poses for c in D.load_split("train", data_dir, cfg.features)])
+    """Per joint coordinate ``(J, 3)``, the [min, max] of the model's training clips' local poses (metres, root
+    frame): the clips ``cfg.max_clips`` selects, as training took them."""
+    clips = D.load_split("train", data_dir, cfg.features, max_clips=cfg.max_clips)
+    real = np.concatenate([c.features.poses for c in clips])
     return real.min(0), real.max(0)
 
 
@@ -81,8 +83,12 @@ def _starts(cfg, normaliser, clips, content: str, count: int, start: str) -> np.
 
 def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), speeds=None, frames: int = 400,
                    samples: int = 3, temperature: float = 1.0, seed: int = 0, rollout_frames: int = 10_000,
-                   data_dir=None, split: str = "test", start: str = "mean", lock: bool = True) -> dict:
-    """Score ``runs`` along paths; writes ``paths.json`` and ``paths.md`` to ``out_dir`` and returns the summary."""
+                   data_dir=None, split: str = "test", start: str = "mean", lock: bool = True,
+                   max_clips: int = 0) -> dict:
+    """Score ``runs`` along paths; writes ``paths.json`` and ``paths.md`` to ``out_dir`` and returns the summary.
+
+    The real clips compared with (and the starting poses for ``start="real"``) are those of ``split``, or a
+    :func:`~moglow_jax.data.dataset.spread` subset of ``max_clips`` of them."""
     if start not in ("mean", "real"):
         raise ValueError(f"evaluate --paths: start must be 'mean' or 'real', got {start!r}")
     speeds = dict(speeds or SPEEDS)
@@ -98,12 +104,15 @@ def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), sp
         if not registry.spec(cfg.model_type).autoregressive:
             raise ValueError(f"evaluate --paths: {run} is a {cfg.model_type} model; paths take autoregressive models")
         m = cfg.model
-        clips = D.load_split(split, data_dir, cfg.features)
+        clips = D.load_split(split, data_dir, cfg.features, max_clips=max_clips)
         joints = list(clips[0].features.skeleton.pose_joints)
         toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
         for content in speeds:
             if content not in real_rows:
                 real = [place_poses(c.features.poses, c.features.root) for c in clips if c.content in CONTENT[content]]
+                if not real:
+                    raise ValueError(f"evaluate --paths: no {content} clips among the {len(clips)} clips of the "
+                                     f"{split} split to compare with (raise --max-clips)")
                 real_rows[content] = {**motion_metrics(real, cfg.fps, toes), "clips": len(real),
                                       "_features": _pieces(real, cfg.fps)}
         lo, hi = pose_range(cfg, data_dir) if rollout_frames else (None, None)

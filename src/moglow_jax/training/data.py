@@ -13,12 +13,11 @@ from ..runs.config import TrainConfig
 def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | None = None):
     """Training sampler (this process's shard), validation windows and the normaliser."""
     settings = cfg.features
-    train = D.load_split("train", data_dir, settings)
-    val = D.load_split("val", data_dir, settings)
-    if cfg.max_clips:
-        # Every (content, style) cell keeps clips: take a strided subset, not the first files.
-        train = train[:: max(1, len(train) // cfg.max_clips)][: cfg.max_clips]
-        val = val[:: max(1, len(val) // max(1, cfg.max_clips // 4))]
+    train = D.load_split("train", data_dir, settings, max_clips=cfg.max_clips)
+    val_files = D.split_files(data_dir, "val")
+    if cfg.max_clips:  # a strided subset of the validation files, about a quarter as many as the training clips
+        val_files = val_files[:: max(1, len(val_files) // max(1, cfg.max_clips // 4))]
+    val = D.load_clips(val_files, settings)
     train = D.augment(train, cfg.mirror, cfg.reverse)
     normaliser = normaliser or D.Normaliser.fit(train, drop_constant=cfg.constant_features == "drop")
     if normaliser.feature_dim != cfg.model.pose_dim:
