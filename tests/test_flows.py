@@ -19,6 +19,14 @@ from moglow_jax import flows
 from .conftest import x64_context
 from .helpers import perturb
 
+
+def distrax_affine(p):
+    """A distrax elementwise bijector from the conditioner's output ``(..., n, 2)`` (a transformer's ``make``)."""
+    import distrax
+
+    return distrax.ScalarAffine(shift=p[..., 0], log_scale=p[..., 1])
+
+
 # name -> (builder(dim, context_dim) -> bijector, uses_context)
 BIJECTORS = {
     "actnorm": (lambda d, c: flows.ActNorm(d), False),
@@ -29,6 +37,9 @@ BIJECTORS = {
     "coupling_sigmoid": (lambda d, c: flows.AffineCoupling.with_mlp(d, c, (16,)), True),
     "coupling_exp": (lambda d, c: flows.AffineCoupling.with_mlp(d, c, (16,), scale_kind="exp"), True),
     "coupling_additive": (lambda d, c: flows.AffineCoupling.with_mlp(d, c, (16,), scale_kind="additive"), True),
+    "coupling_spline": (lambda d, c: flows.Coupling.with_mlp(d, flows.RationalQuadraticSpline(4, 3.0), c, (16,)), True),
+    "coupling_distrax": (lambda d, c: flows.Coupling.with_mlp(d, flows.DistraxTransformer(distrax_affine, 2), c, (16,)),
+                         True),
     "invert_coupling": (lambda d, c: flows.Invert(flows.AffineCoupling.with_mlp(d, c, (16,))), True),
     "chain": (
         lambda d, c: flows.Chain(
@@ -37,6 +48,8 @@ BIJECTORS = {
         True,
     ),
     "glow_stack": (lambda d, c: flows.glow(d, 3, c, hidden=(8,)), True),
+    "spline_glow_stack": (lambda d, c: flows.glow(d, 2, coupling=flows.Coupling.with_mlp(
+        d, flows.RationalQuadraticSpline(3, 2.0), c, (8,))), True),
 }
 
 #: (dim, batch shape, context dim): a small fixed set, so each check compiles once per shape (the values drawn

@@ -48,12 +48,14 @@ VARIANTS = {
     "gtcn": replace(TINY, network="gtcn", num_layers=3),
     "lookahead_global": replace(TINY, lookahead=2, global_dim=4),
     "exp_scale_no_past": replace(TINY, scale_kind="exp", tau=0),
+    "spline_student_t": replace(TINY, network="gru", transformer="spline", spline_bins=4, spline_bound=3.0,
+                                base="student_t", base_df=3.0),
 }
 
 
 # Every conditioner's one-frame passes equal its whole-sequence pass (test_sequence.py); here the model's windows,
 # conditioning and state handling on top of them.
-@pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past"])
+@pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past", "spline_student_t"])
 def test_scanned_nll_equals_streaming_evaluation(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg)
@@ -66,7 +68,7 @@ def test_scanned_nll_equals_streaming_evaluation(name):
     np.testing.assert_allclose(scanned, streamed, rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global"])
+@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global", "spline_student_t"])
 def test_sample_from_latents_then_encode_returns_latents(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg, frames=15)
@@ -226,7 +228,7 @@ def _f64(tree):
 
 
 @pytest.mark.parametrize("name, batch", [("lstm_one_bias", 2), ("lstm", 11), ("gru", 2), ("gtcn", 2),
-                                         ("lookahead_global", 11)])
+                                         ("lookahead_global", 11), ("spline_student_t", 2)])
 def test_generation_plan_equals_the_plain_flow(name, batch, x64):
     """The generation plan (a speed layout) and the plain path through each flow step's layers decode the same
     latent to the same pose and state (float64, 1e-10), for small (hoisted products) and large batches."""

@@ -9,20 +9,23 @@ from . import sequence
 from .actnorm import ActNorm
 from .base import FROZEN_KEYS, Bijector, log_prob, standard_normal_log_prob, trainable_mask
 from .compose import Chain, Invert, Stack
-from .coupling import AffineCoupling, coupling_scale
+from .coupling import AffineCoupling, Coupling, coupling_scale
+from .distributions import StandardNormal, StudentT
 from .glow import glow, glow_step
 from .linear import FullLinear, LULinear
 from .permute import Permute
 from .sequence import SequenceBijector
 from .sequence_conditioners import GRU, LSTM, FeedForward, GatedTemporalConv, TemporalConv
+from .transformers import Affine, DistraxTransformer, RationalQuadraticSpline
 
 _LAZY = {"MLP": "conditioners", "as_distribution": "distrax_interop", "to_distrax": "distrax_interop"}
 
 __all__ = [
-    "ActNorm", "AffineCoupling", "Bijector", "Chain", "FROZEN_KEYS", "FeedForward", "FullLinear", "GRU",
-    "GatedTemporalConv", "Invert", "LSTM", "LULinear", "MLP", "Permute", "SequenceBijector", "Stack", "TemporalConv",
-    "as_distribution", "coupling_scale", "glow", "glow_step", "log_prob", "sequence",
-    "standard_normal_log_prob", "to_distrax", "trainable_mask",
+    "ActNorm", "Affine", "AffineCoupling", "Bijector", "Chain", "Coupling", "DistraxTransformer", "FROZEN_KEYS",
+    "FeedForward", "FullLinear", "GRU", "GatedTemporalConv", "Invert", "LSTM", "LULinear", "MLP", "Permute",
+    "RationalQuadraticSpline", "SequenceBijector", "Stack", "StandardNormal", "StudentT", "TemporalConv",
+    "as_distribution", "coupling_scale", "glow", "glow_step", "log_prob", "sequence", "standard_normal_log_prob",
+    "to_distrax", "trainable_mask",
 ]
 
 

@@ -128,7 +128,8 @@ def standard_normal_log_prob(z: Array) -> Array:
     return -0.5 * jnp.sum(z**2, axis=-1) - 0.5 * z.shape[-1] * jnp.log(2.0 * jnp.pi).astype(z.dtype)
 
 
-def log_prob(flow: Bijector, params: Params, x: Array, context: Array | None = None) -> Array:
-    """Exact ``log p(x) = log N(f^{-1}(x); 0, I) + log|det df^{-1}/dx|`` under ``flow`` with a standard normal base."""
+def log_prob(flow: Bijector, params: Params, x: Array, context: Array | None = None, base=None) -> Array:
+    """Exact ``log p(x) = log p_Z(f^{-1}(x)) + log|det df^{-1}/dx|`` under ``flow``; ``base``: the latent
+    distribution (:mod:`.distributions`), None for the standard normal."""
     z, log_det = flow.inverse(params, x, context)
-    return standard_normal_log_prob(z) + log_det
+    return (standard_normal_log_prob(z) if base is None else base.log_prob(z)) + log_det

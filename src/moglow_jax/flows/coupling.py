@@ -1,104 +1,33 @@
-"""Affine coupling (RealNVP/Glow) with a pluggable conditioner: a per-frame Flax network or a sequence conditioner."""
+"""Couplings (RealNVP/Glow/Neural Spline Flows): any elementwise transformer (:mod:`.transformers`) of half the
+channels, its parameters from a pluggable conditioner (a per-frame Flax network or a sequence conditioner)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from .base import Array, Params, check_context, check_input
 from .sequence_conditioners import is_sequence_conditioner
-
-ScaleKind = Literal["sigmoid", "exp", "additive"]
-
-
-def coupling_scale(raw: Array, kind: ScaleKind, clamp: float = 2.0) -> tuple[Array, Array]:
-    """``(scale, log_scale)`` from the conditioner's raw output.
-
-    * ``sigmoid``: ``scale = sigmoid(raw + 2) + 1e-6`` (Glow's default; scale in (1e-6, 1 + 1e-6)).
-    * ``exp``: ``log_scale = clamp * tanh(raw / clamp)``, a soft clamp to (-clamp, clamp).
-    * ``additive``: ``scale = 1``.
-    """
-    if kind == "sigmoid":
-        scale = jax.nn.sigmoid(raw + 2.0) + 1e-6
-        return scale, jnp.log(scale)
-    if kind == "exp":
-        log_scale = clamp * jnp.tanh(raw / clamp)
-        return jnp.exp(log_scale), log_scale
-    if kind == "additive":
-        return jnp.ones_like(raw), jnp.zeros_like(raw)
-    raise ValueError(f"coupling scale must be 'sigmoid', 'exp' or 'additive', got {kind!r}")
+from .transformers import Affine, ScaleKind, Transformer, coupling_scale  # noqa: F401  (coupling_scale re-exported)
 
 
-def split_shift_raw(h: Array, kind: ScaleKind) -> tuple[Array, Array]:
-    """Shift from the even output channels, raw scale from the odd ones (all shift when additive)."""
-    if kind == "additive":
-        return h, jnp.zeros_like(h)
-    return h[..., 0::2], h[..., 1::2]
-
-
-def affine_normalise(x_b: Array, h: Array, kind: ScaleKind, clamp: float = 2.0) -> tuple[Array, Array]:
-    """Normalising half-step ``z_b = (x_b + shift) * scale``; returns ``(z_b, log_det)``."""
-    shift, raw = split_shift_raw(h, kind)
-    scale, log_scale = coupling_scale(raw, kind, clamp)
-    return (x_b + shift) * scale, jnp.sum(log_scale, axis=-1)
-
-
-def affine_generate(z_b: Array, h: Array, kind: ScaleKind, clamp: float = 2.0) -> tuple[Array, Array]:
-    """Generative half-step ``x_b = z_b / scale - shift``; returns ``(x_b, log_det)``."""
-    shift, raw = split_shift_raw(h, kind)
-    scale, log_scale = coupling_scale(raw, kind, clamp)
-    return z_b / scale - shift, -jnp.sum(log_scale, axis=-1)
-
-
-@dataclass(frozen=True)
-class AffineCoupling:
-    """Affine coupling layer.
-
-    The first ``dim // 2`` channels ``x_a`` pass through unchanged; ``h = conditioner(x_a, context)``
-    gives a shift (even channels of ``h``) and a raw scale (odd channels) for the other
-    ``dim - dim // 2`` channels ``x_b``.
-
-    Normalising: ``z_b = (x_b + shift) * scale``, ``log_det = sum(log scale)``.
-    Generative: ``x_b = z_b / scale - shift``, ``log_det = -sum(log scale)``.
-
-    ``scale`` is chosen by ``scale_kind`` (see :func:`coupling_scale`). The conditioner's output size is
-    :attr:`conditioner_out_dim` and a fresh conditioner outputs zeros (a zero-initialised last layer). It is either
-
-    * a per-frame network, a Flax module ``apply(variables, inputs, context)`` such as :class:`MLP`: the layer is
-      stateless, and over a sequence each frame is its own batch element; or
-    * a sequence conditioner (:mod:`.sequence_conditioners`: LSTM, GRU, temporal convolution, or your own):
-      ``forward`` and ``inverse`` then take sequences ``batch + (T, dim)`` with contexts ``batch + (T, context_dim)``
-      and the layer carries the conditioner's state for the one-frame passes (:mod:`.sequence`).
-    """
+class _Coupling:
+    """What every coupling shares: ``dim``, ``conditioner``, ``context_dim`` and a :attr:`transformer`."""
 
     dim: int
     conditioner: Any
-    context_dim: int = 0
-    scale_kind: ScaleKind = "sigmoid"
-    clamp: float = 2.0
+    context_dim: int
 
-    def __post_init__(self):
+    def _check_fields(self, name: str) -> None:
         if not isinstance(self.dim, int) or self.dim < 2:
-            raise ValueError(f"AffineCoupling: dim must be an integer >= 2 (it passes dim // 2 channels through and "
+            raise ValueError(f"{name}: dim must be an integer >= 2 (it passes dim // 2 channels through and "
                              f"transforms the rest), got {self.dim!r}")
         if self.context_dim < 0:
-            raise ValueError(f"AffineCoupling: context_dim must be >= 0, got {self.context_dim}")
-        if self.scale_kind not in ("sigmoid", "exp", "additive"):
-            raise ValueError(f"AffineCoupling: scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
-        if not self.clamp > 0:
-            raise ValueError(f"AffineCoupling: clamp must be > 0, got {self.clamp}")
-
-    @classmethod
-    def with_mlp(cls, dim: int, context_dim: int = 0, hidden: Sequence[int] = (64, 64), **kwargs) -> AffineCoupling:
-        """A coupling with an :class:`MLP` conditioner of the right output size."""
-        from .conditioners import MLP  # Flax is imported only by the couplings that use a Flax network
-        kind = kwargs.get("scale_kind", "sigmoid")
-        out = (dim - dim // 2) * (1 if kind == "additive" else 2)
-        return cls(dim, MLP(out_dim=out, hidden=tuple(hidden)), context_dim, **kwargs)
+            raise ValueError(f"{name}: context_dim must be >= 0, got {self.context_dim}")
 
     @property
     def split(self) -> int:
@@ -106,7 +35,8 @@ class AffineCoupling:
 
     @property
     def conditioner_out_dim(self) -> int:
-        return (self.dim - self.split) * (1 if self.scale_kind == "additive" else 2)
+        """Raw outputs the conditioner gives per example: what the transformer needs for ``dim - dim // 2`` channels."""
+        return self.transformer.num_params(self.dim - self.split)
 
     @property
     def sequential(self) -> bool:
@@ -114,15 +44,15 @@ class AffineCoupling:
         return is_sequence_conditioner(self.conditioner)
 
     def _check(self, where: str, x: Array, context) -> tuple[Array, Array | None]:
-        x = check_input(f"AffineCoupling.{where}", x, self.dim)
-        context = check_context(f"AffineCoupling.{where}", context, self.context_dim, x.shape[:-1])
+        x = check_input(f"{type(self).__name__}.{where}", x, self.dim)
+        context = check_context(f"{type(self).__name__}.{where}", context, self.context_dim, x.shape[:-1])
         return x, context
 
     def _checked(self, h: Array, x_a: Array) -> Array:
         expected = x_a.shape[:-1] + (self.conditioner_out_dim,)
         if h.shape != expected:
             raise ValueError(
-                f"AffineCoupling: conditioner must return shape {expected} "
+                f"{type(self).__name__}: conditioner must return shape {expected} "
                 f"(batch + (conditioner_out_dim={self.conditioner_out_dim},)), got {h.shape}"
             )
         return h
@@ -146,7 +76,7 @@ class AffineCoupling:
         x, context = self._check(where, x, context)
         x_a, x_b = x[..., : self.split], x[..., self.split :]
         h, extra = output(x_a, context)
-        y_b, log_det = (affine_generate if generate else affine_normalise)(x_b, h, self.scale_kind, self.clamp)
+        y_b, log_det = (self.transformer.generate if generate else self.transformer.normalise)(x_b, h)
         return jnp.concatenate([x_a, y_b], axis=-1), log_det, extra
 
     def _whole(self, params: Params):
@@ -176,3 +106,87 @@ class AffineCoupling:
 
     def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
         return self._couple("forward_step", z, context, self._one_frame(params, state), generate=True)
+
+
+def _mlp(out_dim: int, hidden: Sequence[int]):
+    from .conditioners import MLP  # Flax is imported only by the couplings that use a Flax network
+
+    return MLP(out_dim=out_dim, hidden=tuple(hidden))
+
+
+@dataclass(frozen=True)
+class Coupling(_Coupling):
+    """Coupling layer with any elementwise transformer (distrax's ``SplitCoupling``, flowjax's ``Coupling``).
+
+    The first ``dim // 2`` channels ``x_a`` pass through unchanged; ``h = conditioner(x_a, context)`` parameterises
+    ``transformer`` (:mod:`.transformers`: :class:`~.transformers.Affine`,
+    :class:`~.transformers.RationalQuadraticSpline`, :class:`~.transformers.DistraxTransformer`, or your own) for
+    the other ``dim - dim // 2`` channels ``x_b``.
+
+    Normalising: ``z_b = g(x_b; h)``, ``log_det = sum log g'(x_b; h)``. Generative: ``x_b = g^{-1}(z_b; h)``,
+    ``log_det`` its negative at the same point. The conditioner's output size is :attr:`conditioner_out_dim`
+    (``transformer.num_params(dim - dim // 2)``); it is a per-frame Flax network or a sequence conditioner, as for
+    :class:`AffineCoupling`.
+    """
+
+    dim: int
+    conditioner: Any
+    transformer: Transformer
+    context_dim: int = 0
+
+    def __post_init__(self):
+        self._check_fields("Coupling")
+        if not isinstance(self.transformer, Transformer):
+            raise ValueError(f"Coupling: transformer must have num_params, normalise and generate "
+                             f"(flows.transformers), got {type(self.transformer).__name__}")
+
+    @classmethod
+    def with_mlp(cls, dim: int, transformer: Transformer, context_dim: int = 0,
+                 hidden: Sequence[int] = (64, 64)) -> Coupling:
+        """A coupling with an :class:`MLP` conditioner of the right output size."""
+        return cls(dim, _mlp(transformer.num_params(dim - dim // 2), hidden), transformer, context_dim)
+
+
+@dataclass(frozen=True)
+class AffineCoupling(_Coupling):
+    """Affine coupling layer: :class:`Coupling` with the :class:`~.transformers.Affine` transformer.
+
+    The first ``dim // 2`` channels ``x_a`` pass through unchanged; ``h = conditioner(x_a, context)``
+    gives a shift (even channels of ``h``) and a raw scale (odd channels) for the other
+    ``dim - dim // 2`` channels ``x_b``.
+
+    Normalising: ``z_b = (x_b + shift) * scale``, ``log_det = sum(log scale)``.
+    Generative: ``x_b = z_b / scale - shift``, ``log_det = -sum(log scale)``.
+
+    ``scale`` is chosen by ``scale_kind`` (see :func:`coupling_scale`). The conditioner's output size is
+    :attr:`conditioner_out_dim` and a fresh conditioner outputs zeros (a zero-initialised last layer). It is either
+
+    * a per-frame network, a Flax module ``apply(variables, inputs, context)`` such as :class:`MLP`: the layer is
+      stateless, and over a sequence each frame is its own batch element; or
+    * a sequence conditioner (:mod:`.sequence_conditioners`: LSTM, GRU, temporal convolution, or your own):
+      ``forward`` and ``inverse`` then take sequences ``batch + (T, dim)`` with contexts ``batch + (T, context_dim)``
+      and the layer carries the conditioner's state for the one-frame passes (:mod:`.sequence`).
+    """
+
+    dim: int
+    conditioner: Any
+    context_dim: int = 0
+    scale_kind: ScaleKind = "sigmoid"
+    clamp: float = 2.0
+
+    def __post_init__(self):
+        self._check_fields("AffineCoupling")
+        if self.scale_kind not in ("sigmoid", "exp", "additive"):
+            raise ValueError(f"AffineCoupling: scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
+        if not self.clamp > 0:
+            raise ValueError(f"AffineCoupling: clamp must be > 0, got {self.clamp}")
+
+    @property
+    def transformer(self) -> Affine:
+        return Affine(self.scale_kind, self.clamp)
+
+    @classmethod
+    def with_mlp(cls, dim: int, context_dim: int = 0, hidden: Sequence[int] = (64, 64), **kwargs) -> AffineCoupling:
+        """A coupling with an :class:`MLP` conditioner of the right output size."""
+        out = Affine(kwargs.get("scale_kind", "sigmoid")).num_params(dim - dim // 2)
+        return cls(dim, _mlp(out, hidden), context_dim, **kwargs)

@@ -38,8 +38,7 @@ import numpy as np
 from jax import lax
 
 from ..flows import sequence_conditioners
-from ..flows.base import standard_normal_log_prob
-from ..flows.coupling import AffineCoupling
+from ..flows.coupling import AffineCoupling, Coupling
 from ..flows.glow import STEP_NAMES, glow
 from . import moglow_generation, windows
 from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
@@ -69,7 +68,10 @@ def flow(cfg: MoGlowConfig, coupling=None, context_is_data: bool = False):
         network = sequence_conditioners.network(
             cfg.network, cfg.hidden, cfg.num_layers, two_biases=cfg.two_biases, fused_backward=cfg.fused_backward,
             time_major=True, context_is_data=context_is_data)
-        coupling = AffineCoupling(cfg.pose_dim, network, cfg.cond_dim, cfg.scale_kind)
+        if cfg.transformer == "affine":
+            coupling = AffineCoupling(cfg.pose_dim, network, cfg.cond_dim, cfg.scale_kind)
+        else:
+            coupling = Coupling(cfg.pose_dim, network, cfg.coupling_transformer, cfg.cond_dim)
     return glow(cfg.pose_dim, cfg.flow_steps, coupling=coupling)
 
 
@@ -99,6 +101,10 @@ def _flow(cfg: MoGlowConfig, f, context_is_data: bool = False):
         return flow(cfg, context_is_data=context_is_data)
     check_flow(cfg, f)
     return f
+
+
+def _base(cfg: MoGlowConfig, base):
+    return cfg.base_distribution if base is None else base
 
 
 def _time_major(a: Array) -> Array:
@@ -157,8 +163,9 @@ def normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_d
 
 
 def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None,
-                         pose_keep=None, flow=None):
-    """``log p(x_t | ...)`` in nats for every predicted frame, ``(batch, T)``.
+                         pose_keep=None, flow=None, base=None):
+    """``log p(x_t | ...)`` in nats for every predicted frame, ``(batch, T)``, under the latent distribution
+    ``base`` (:mod:`moglow_jax.flows.distributions`; None: ``cfg.base_distribution``).
 
     Training mode: ``dropout_key`` (each past-pose slot of each frame zeroed with probability
     ``cfg.dropout``) or an explicit ``pose_keep`` mask from :func:`dropout_mask`. Neither (default):
@@ -170,14 +177,14 @@ def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond
         keep = dropout_mask(cfg, dropout_key, poses.shape[0], poses.shape[1])
     x, cond = windows.training_conditioning(cfg, poses, controls, global_cond, keep)
     z, log_det = normalise_window(cfg, params, x, cond, cond_is_data=True, flow=flow)
-    return standard_normal_log_prob(z) + log_det
+    return _base(cfg, base).log_prob(z) + log_det
 
 
 def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None,
-        flow=None) -> Array:
+        flow=None, base=None) -> Array:
     """Mean negative log-likelihood in nats per dimension (the training loss)."""
     ll = frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key, pose_keep=pose_keep,
-                              flow=flow)
+                              flow=flow, base=base)
     return -jnp.mean(ll) / cfg.pose_dim
 
 
@@ -279,20 +286,21 @@ def _check_temperature(temperature) -> None:
 
 
 def step(cfg: MoGlowConfig, params, state: StreamState, control, key, temperature=1.0, plan=None, *,
-         flow=None) -> tuple[Array, StreamState]:
+         flow=None, base=None) -> tuple[Array, StreamState]:
     """Streaming generation of one frame: ``control`` is ``c_{t+lambda}`` ``(batch, C)``.
 
-    Draws ``z = temperature * N(0, I)`` from ``key`` (exactly 0 at temperature 0) and returns the
-    pose ``(batch, D)`` and the next state. The same keys give the same poses as :func:`sample`.
-    A streaming loop passes ``plan = generation_plan(cfg, params)``, computed once, to every call.
+    Draws ``z = temperature * u``, ``u`` from the latent distribution (``base``; None: ``cfg.base_distribution``)
+    with ``key`` (exactly 0 at temperature 0), and returns the pose ``(batch, D)`` and the next state. The same
+    keys give the same poses as :func:`sample`. A streaming loop passes ``plan = generation_plan(cfg, params)``,
+    computed once, to every call.
     """
     _check_temperature(temperature)
-    eps = jax.random.normal(key, (state.poses.shape[0], cfg.pose_dim), state.poses.dtype)
-    return generate_from_latent(cfg, params, state, control, eps * temperature, plan, flow=flow)
+    z = _base(cfg, base).sample(key, (state.poses.shape[0], cfg.pose_dim), state.poses.dtype, temperature)
+    return generate_from_latent(cfg, params, state, control, z, plan, flow=flow)
 
 
 def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control, *,
-                  flow=None) -> tuple[Array, Array, StreamState]:
+                  flow=None, base=None) -> tuple[Array, Array, StreamState]:
     """Streaming normalising direction: ``(log p(x_t | past), z_t, next state)`` for one frame."""
     f = _flow(cfg, flow)
     _check_state(cfg, f, state)
@@ -302,7 +310,7 @@ def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control, 
         raise ValueError(f"MoGlow: pose must have shape ({state.poses.shape[0]}, {cfg.pose_dim}), got {pose.shape}")
     cond, controls = windows.frame_cond(state.history, control)
     z, log_det, conditioner = f.inverse_step(params, state.conditioner, pose, cond)
-    return standard_normal_log_prob(z) + log_det, z, _advance(state, conditioner, pose, controls)
+    return _base(cfg, base).log_prob(z) + log_det, z, _advance(state, conditioner, pose, controls)
 
 
 # ------------------------------------------------------------------------------------------- sampling
@@ -330,7 +338,7 @@ def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_po
 
 
 def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=1.0, num_frames: int | None = None,
-           global_cond=None, *, flow=None) -> Array:
+           global_cond=None, *, flow=None, base=None) -> Array:
     """Autoregressive rollout of ``num_frames`` frames for a batch of independent characters.
 
     ``controls``: ``(batch, tau + num_frames + lambda, C)``, the first ``tau`` belonging to the
@@ -350,20 +358,20 @@ def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=
 
     def body(state, xs):
         control, k = xs
-        pose, state = step(cfg, params, state, control, k, temperature, plan, flow=flow)
+        pose, state = step(cfg, params, state, control, k, temperature, plan, flow=flow, base=base)
         return state, pose
 
     _, poses = lax.scan(body, _stream_state(f, history), (future, keys))
     return jnp.swapaxes(poses, 0, 1)
 
 
-def make_sampler(cfg: MoGlowConfig, num_frames: int, *, flow=None):
+def make_sampler(cfg: MoGlowConfig, num_frames: int, *, flow=None, base=None):
     """A jit-compiled ``sampler(params, key, controls, initial_poses, temperature, global_cond=None)``; the same
     keys give the same poses as :func:`sample` (the temperature is passed in the poses' dtype).
 
     The temperature is checked in Python before the (traced) call, so a negative value is an error.
     """
-    compiled = jax.jit(lambda p, k, c, x0, t, g: sample(cfg, p, k, c, x0, t, num_frames, g, flow=flow))
+    compiled = jax.jit(lambda p, k, c, x0, t, g: sample(cfg, p, k, c, x0, t, num_frames, g, flow=flow, base=base))
 
     def sampler(params, key, controls, initial_poses, temperature=1.0, global_cond=None):
         _check_temperature(temperature)

@@ -7,7 +7,7 @@ from typing import Any, Literal, NamedTuple
 
 import jax
 
-from ..flows import recurrent
+from ..flows import distributions, recurrent, transformers
 from . import windows
 
 Array = jax.Array
@@ -28,6 +28,15 @@ class MoGlowConfig:
     network: recurrent.Kind = "lstm"
     two_biases: bool = True
     scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
+    #: The couplings' elementwise transformer: "affine" (``scale_kind``) or "spline", a rational-quadratic spline
+    #: of ``spline_bins`` bins on [-spline_bound, spline_bound] (normalised units), the identity outside.
+    transformer: Literal["affine", "spline"] = "affine"
+    spline_bins: int = 8
+    spline_bound: float = 4.0
+    #: The latent distribution: "normal" (standard normal) or "student_t" (multivariate, ``base_df`` degrees of
+    #: freedom; :class:`moglow_jax.flows.StudentT`).
+    base: Literal["normal", "student_t"] = "normal"
+    base_df: float | None = None
     global_dim: int = 0
     #: LSTM only: reverse-mode derivatives from the hand-written backward pass (:func:`flows.recurrent.lstm_layer`,
     #: :func:`recurrent.project`); the same derivatives as autodiff to float rounding. It has no forward-mode
@@ -46,6 +55,10 @@ class MoGlowConfig:
             raise ValueError(f"MoGlowConfig.network must be one of {sorted(recurrent.GATES)}, got {self.network!r}")
         if self.scale_kind not in ("sigmoid", "exp", "additive"):
             raise ValueError(f"MoGlowConfig.scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
+        if self.transformer not in ("affine", "spline"):
+            raise ValueError(f"MoGlowConfig.transformer must be 'affine' or 'spline', got {self.transformer!r}")
+        self.coupling_transformer  # noqa: B018  (checks the spline's settings)
+        self.base_distribution  # noqa: B018  (checks base and base_df)
         if self.pose_dim < 2:
             raise ValueError(f"MoGlowConfig.pose_dim must be >= 2 (a coupling passes half of it through), got {self.pose_dim}")
 
@@ -58,9 +71,23 @@ class MoGlowConfig:
         return windows.cond_dim(self)
 
     @property
+    def coupling_transformer(self):
+        """The couplings' transformer object (:mod:`moglow_jax.flows.transformers`)."""
+        if self.transformer == "spline":
+            return transformers.RationalQuadraticSpline(self.spline_bins, self.spline_bound)
+        return transformers.Affine(self.scale_kind)
+
+    @property
+    def base_distribution(self):
+        """The latent distribution object (:mod:`moglow_jax.flows.distributions`)."""
+        try:
+            return distributions.base_distribution(self.base, self.base_df)
+        except ValueError as e:
+            raise ValueError(f"MoGlowConfig: {e}") from None
+
+    @property
     def out_dim(self) -> int:
-        d_b = self.pose_dim - self.split
-        return d_b if self.scale_kind == "additive" else 2 * d_b
+        return self.coupling_transformer.num_params(self.pose_dim - self.split)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -17,7 +17,6 @@ from jax import lax
 
 from ..flows import recurrent, temporal_conv
 from ..flows.actnorm import ActNorm
-from ..flows.coupling import affine_generate
 from ..flows.linear import LULinear
 
 Array = jax.Array
@@ -104,7 +103,7 @@ def generate_step(cfg, w, z, cond, cond_proj, rec_proj, h, c):
             new_h.append(below)
             new_c.append(cl)
         h, c = jnp.stack(new_h), jnp.stack(new_c)
-    x_b, _ = affine_generate(z_b, below @ w["out"]["w"] + w["out"]["b"], cfg.scale_kind)
+    x_b, _ = cfg.coupling_transformer.generate(z_b, below @ w["out"]["w"] + w["out"]["b"])
     x = jnp.concatenate([z_a, x_b], axis=-1) @ w["inverse"]
     x, _ = ActNorm(cfg.pose_dim).forward(w["actnorm"], x)
     return x, (h, c)

@@ -132,6 +132,13 @@ def _coerce(value: str, current):
         return int(value)
     if isinstance(current, float):
         return float(value)
+    if current is None:  # an optional number (base_df): "none" keeps it unset
+        if value.lower() in ("none", "null"):
+            return None
+        try:
+            return float(value)
+        except ValueError:
+            return value
     return value
 
 
