@@ -289,6 +289,12 @@ def test_bad_input_raises_named_value_error(name):
     # Under jit the error is raised at trace time, not by XLA.
     with pytest.raises(ValueError, match=r"\(6,\)"):
         jax.jit(bij.inverse)(params, jnp.ones((3, 7)), ctx)
+    # Parameters of a 6-dimensional layer given to a 5-dimensional one: the layer, the parameter, both shapes.
+    if jax.tree_util.tree_leaves(params):
+        other = build(5, 2 if uses_context else 0)
+        for fn in (other.inverse, other.forward, jax.jit(other.inverse)):
+            with pytest.raises(ValueError, match=r"\(dim=5\): parameter '[\w/]+' has shape \(.*\), the layer expects"):
+                fn(params, jnp.ones((3, 5)), ctx)
 
 
 def test_construction_and_parameter_errors_are_named(x64):
@@ -303,6 +309,9 @@ def test_construction_and_parameter_errors_are_named(x64):
     params = three.init(jax.random.PRNGKey(1), x)
     # The Flax conditioner's parameters follow the data's dtype (float64 here), like every other layer's.
     assert {a.dtype for a in jax.tree_util.tree_leaves(params)} == {jnp.dtype("float64")}
+    with pytest.raises(ValueError, match=r"ActNorm.inverse \(dim=5\): parameter 'bias' has shape \(4,\), the layer "
+                                         r"expects \(5,\)"):
+        flows.glow(5, 3, hidden=(8,)).inverse(params, jnp.ones((2, 5)))
     with pytest.raises(ValueError, match=r"stacked for \[3\] steps, the stack has num_steps=2"):
         flows.glow(4, 2, hidden=(8,)).inverse(params, x)
     with pytest.raises(ValueError, match="parameters are float64 but the input is float32"):

@@ -71,7 +71,7 @@ def test_transformer_settings_and_shapes_are_named():
         flows.RationalQuadraticSpline(10, 0.001, min_bin_size=0.01)
     with pytest.raises(ValueError, match="min_derivative must be in"):
         flows.RationalQuadraticSpline(4, min_derivative=1.0)
-    with pytest.raises(ValueError, match="scale kind must be"):
+    with pytest.raises(ValueError, match="scale_kind must be"):
         flows.Affine("softplus")
     with pytest.raises(ValueError, match="params_per_channel must be an integer >= 1"):
         flows.DistraxTransformer(lambda p: p, 0)

@@ -8,7 +8,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 
-from .base import Array, Params, check_input, sum_last
+from .base import Array, Params, check_input, check_params, sum_last
 
 
 @dataclass(frozen=True)
@@ -42,10 +42,12 @@ class ActNorm:
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("ActNorm.inverse", x, self.dim)
+        check_params("ActNorm.inverse", self, params, x)
         z = (x + params["bias"]) * jnp.exp(params["logs"])
         return z, sum_last(params["logs"], x.shape[:-1])
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("ActNorm.forward", z, self.dim)
+        check_params("ActNorm.forward", self, params, z)
         x = z * jnp.exp(-params["logs"]) - params["bias"]
         return x, sum_last(-params["logs"], z.shape[:-1])

@@ -35,6 +35,7 @@ so their gradient is exactly zero and Adam leaves them unchanged; their names ar
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -107,6 +108,45 @@ def check_params_dtype(layer: str, params: Params, x: Array) -> None:
     if dtypes and dtypes != {x.dtype}:
         raise ValueError(f"{layer}: parameters are {'/'.join(sorted(str(d) for d in dtypes))} but the input is "
                          f"{x.dtype}; cast one to the other (jax.tree_util.tree_map(lambda a: a.astype(...), params))")
+
+
+def _expected_params_uncached(bijector, dtype):
+    context_dim = getattr(bijector, "context_dim", 0) or 0
+    x = jax.ShapeDtypeStruct((2, bijector.dim), dtype)
+    context = jax.ShapeDtypeStruct((2, context_dim), dtype) if context_dim else None
+    return jax.eval_shape(lambda x, c: bijector.init(jax.random.PRNGKey(0), x, c), x, context)
+
+
+_expected_params_cached = functools.lru_cache(maxsize=256)(_expected_params_uncached)
+
+
+def _path_name(path) -> str:
+    return "/".join(str(getattr(p, "key", getattr(p, "idx", p))) for p in path) or "(the whole pytree)"
+
+
+def check_params(layer: str, bijector, params: Params, x: Array) -> None:
+    """``params`` must have the structure and the shapes that ``bijector.init`` makes (for inputs of ``x``'s dtype):
+    a ``ValueError`` naming ``layer``, the parameter and both shapes, rather than a broadcasting error from inside
+    the computation. Shapes are traced once per bijector and dtype (every call when the bijector cannot be hashed)."""
+    try:
+        expected = _expected_params_cached(bijector, jnp.dtype(x.dtype))
+    except TypeError:
+        expected = _expected_params_uncached(bijector, jnp.dtype(x.dtype))
+    want = dict(jax.tree_util.tree_flatten_with_path(expected)[0])
+    try:
+        got = dict(jax.tree_util.tree_flatten_with_path(params)[0])
+    except Exception:  # pragma: no cover - a pytree always flattens
+        got = {}
+    if set(got) != set(want):
+        missing = sorted(_path_name(k) for k in set(want) - set(got))
+        extra = sorted(_path_name(k) for k in set(got) - set(want))
+        raise ValueError(f"{layer} (dim={bijector.dim}): the parameters do not belong to this layer: missing "
+                         f"{missing or 'none'}, unexpected {extra or 'none'}")
+    for path, leaf in got.items():
+        shape = tuple(getattr(leaf, "shape", ()))
+        if shape != tuple(want[path].shape):
+            raise ValueError(f"{layer} (dim={bijector.dim}): parameter '{_path_name(path)}' has shape {shape}, the "
+                             f"layer expects {tuple(want[path].shape)} (parameters of another layer or size?)")
 
 
 def sum_last(v: Array, batch_shape: tuple[int, ...]) -> Array:

@@ -10,7 +10,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from .base import Array, Params, check_context, check_input
+from .base import Array, Params, check_context, check_input, check_params
 from .sequence_conditioners import is_sequence_conditioner
 from .transformers import Affine, ScaleKind, Transformer, coupling_scale  # noqa: F401  (coupling_scale re-exported)
 
@@ -71,9 +71,10 @@ class _Coupling:
         # Flax initialises float32 whatever the data; the parameters follow the data's dtype instead.
         return {"conditioner": jax.tree_util.tree_map(lambda a: a.astype(x.dtype), variables)}
 
-    def _couple(self, where: str, x: Array, context, output, generate: bool):
+    def _couple(self, where: str, x: Array, context, output, generate: bool, params: Params):
         """``x_b`` mapped given ``h, extra = output(x_a, context)``; returns ``(y, log_det, extra)``."""
         x, context = self._check(where, x, context)
+        check_params(f"{type(self).__name__}.{where}", self, params, x)
         x_a, x_b = x[..., : self.split], x[..., self.split :]
         h, extra = output(x_a, context)
         y_b, log_det = (self.transformer.generate if generate else self.transformer.normalise)(x_b, h)
@@ -83,10 +84,10 @@ class _Coupling:
         return lambda x_a, context: (self._conditioner_output(params, x_a, context), None)
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
-        return self._couple("inverse", x, context, self._whole(params), generate=False)[:2]
+        return self._couple("inverse", x, context, self._whole(params), False, params)[:2]
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
-        return self._couple("forward", z, context, self._whole(params), generate=True)[:2]
+        return self._couple("forward", z, context, self._whole(params), True, params)[:2]
 
     # One-frame passes (the sequence contract, :mod:`.sequence`).
 
@@ -102,10 +103,10 @@ class _Coupling:
         return output
 
     def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
-        return self._couple("inverse_step", x, context, self._one_frame(params, state), generate=False)
+        return self._couple("inverse_step", x, context, self._one_frame(params, state), False, params)
 
     def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
-        return self._couple("forward_step", z, context, self._one_frame(params, state), generate=True)
+        return self._couple("forward_step", z, context, self._one_frame(params, state), True, params)
 
 
 def _mlp(out_dim: int, hidden: Sequence[int]):

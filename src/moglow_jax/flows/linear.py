@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.linalg import solve_triangular
 
-from .base import Array, Params, check_input
+from .base import Array, Params, check_input, check_params
 
 
 def random_rotation(key: Array, dim: int, dtype=jnp.float32) -> Array:
@@ -77,11 +77,13 @@ class LULinear:
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("LULinear.inverse", x, self.dim)
+        check_params("LULinear.inverse", self, params, x)
         z = _apply_right(self.weight(params), x)
         return z, jnp.broadcast_to(jnp.sum(params["log_abs_s"]), x.shape[:-1])
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("LULinear.forward", z, self.dim)
+        check_params("LULinear.forward", self, params, z)
         p, lower, upper = self.factors(params)
         y = z @ p  # P^T z for every vector
         y = _solve(lower, y, lower=True, unit_diagonal=True)
@@ -105,11 +107,13 @@ class FullLinear:
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("FullLinear.inverse", x, self.dim)
+        check_params("FullLinear.inverse", self, params, x)
         _, logdet = jnp.linalg.slogdet(params["weight"])
         return _apply_right(params["weight"], x), jnp.broadcast_to(logdet, x.shape[:-1])
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("FullLinear.forward", z, self.dim)
+        check_params("FullLinear.forward", self, params, z)
         _, logdet = jnp.linalg.slogdet(params["weight"])
         flat = z.reshape(-1, self.dim).T
         x = jnp.linalg.solve(params["weight"], flat).T.reshape(z.shape)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from .base import Array, Bijector, Params, check_input
+from .base import Array, Bijector, Params, check_input, check_params
 
 
 def squeeze(x: Array) -> Array:
@@ -68,10 +68,12 @@ class LearnedPrior:
         return mean, log_scale
 
     def inverse(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
+        check_params("LearnedPrior.inverse", self, params, z)
         mean, log_scale = self.mean_log_scale(params, context)
         return (z - mean) * jnp.exp(-log_scale), -jnp.sum(log_scale, axis=-1)
 
     def forward(self, params: Params, eps: Array, context: Array | None = None) -> tuple[Array, Array]:
+        check_params("LearnedPrior.forward", self, params, eps)
         mean, log_scale = self.mean_log_scale(params, context)
         return eps * jnp.exp(log_scale) + mean, jnp.sum(log_scale, axis=-1)
 

@@ -65,7 +65,7 @@ class Affine:
 
     def __post_init__(self):
         if self.kind not in ("sigmoid", "exp", "additive"):
-            raise ValueError(f"Affine: scale kind must be 'sigmoid', 'exp' or 'additive', got {self.kind!r}")
+            raise ValueError(f"Affine: scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.kind!r}")
         if not self.clamp > 0:
             raise ValueError(f"Affine: clamp must be > 0, got {self.clamp}")
 
