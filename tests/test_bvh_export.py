@@ -53,7 +53,7 @@ def test_featurised_real_clips_export_exactly(rig_and_clip, tmp_path):
         # Resampling 30 to 20 fps interpolates positions linearly, which shortens moving bones by millimetres.
         assert out["fits"][0]["bone_length_max_abs_diff_m"] < 1e-2
     out = export_samples(worlds[0][None], 20.0, rig, tmp_path / "30")
-    assert out["fps"] == rig.fps == 30.0
+    assert out["fps"] == rig.fps == 30.0  # exactly equal by construction: the rig rounds its rate to 1/1000 fps
     bvh = read_bvh(out["files"][0])
     target = resample(worlds[0], 20.0, 30.0)
     assert bvh.num_frames == len(target) and abs(bvh.frame_time - 1 / 30) < 1e-9

@@ -249,7 +249,9 @@ def test_lu_init_is_a_rotation_and_log_det_is_sum_log_abs_s(x64):
     np.testing.assert_allclose(jnp.linalg.slogdet(layer.weight(p))[1], jnp.sum(p["log_abs_s"]), rtol=1e-12)
     # Frozen leaves get exactly zero gradient.
     g = jax.grad(lambda q: jnp.sum(layer.inverse(q, jnp.ones((3, 9)))[0] ** 2))(p)
-    assert float(jnp.abs(g["permutation"]).max()) == 0.0 and float(jnp.abs(g["sign"]).max()) == 0.0
+    # Exactly zero by construction (lax.stop_gradient), on any CPU.
+    np.testing.assert_array_equal(g["permutation"], 0.0)
+    np.testing.assert_array_equal(g["sign"], 0.0)
     mask = flows.trainable_mask(p)
     assert mask["lower"] and not mask["permutation"] and not mask["sign"]
 

@@ -70,7 +70,8 @@ def test_metres_are_converted_and_give_the_same_features(tmp_path, capture):
     metres = _scaled(bvh, 0.01)
     write_bvh(metres, tmp_path / "metres.bvh")
     (path, converted), = folders.read_folder(tmp_path, expected)
-    assert folders.units_per_metre(metres, expected) == 1.0 and folders.units_per_metre(bvh, expected) == 100.0
+    # Exactly equal by construction: the function returns one of two constants.
+    assert (folders.units_per_metre(metres, expected), folders.units_per_metre(bvh, expected)) == (1.0, 100.0)
     np.testing.assert_allclose(_features(converted, expected).poses, _features(bvh, expected).poses, atol=1e-9)
 
 

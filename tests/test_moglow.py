@@ -280,7 +280,9 @@ def test_compiled_sampler_equals_sample_in_float64(x64):
     want = mg.sample(cfg, params, key, controls, poses[:, : cfg.tau], 0.7, 6)
     got = mg.make_sampler(cfg, 6)(params, key, controls, poses[:, : cfg.tau], 0.7)
     assert got.dtype == jnp.float64
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    # Two programs (jit of the whole rollout, and the rollout's scan called eagerly): XLA may fuse them differently
+    # on another CPU, so equal to float64 rounding, not bit for bit.
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=1e-12)
 
 
 def test_latents_of_the_wrong_shape_are_named():

@@ -70,6 +70,7 @@ class StudentT:
         k_g, k_u = jax.random.split(key)
         g = jax.random.normal(k_g, shape, dtype)
         u = 2.0 * jax.random.gamma(k_u, jnp.asarray(self.df / 2, dtype), shape[:-1] + (1,), dtype)
+        u = jnp.maximum(u, jnp.finfo(dtype).tiny)  # a draw of exactly 0 would make temperature 0 give 0 * inf
         return g * jnp.sqrt(self.df / u) * temperature
 
 
