@@ -11,13 +11,10 @@ included) and a second call of the same length, the file write and read back, an
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import subprocess
 import time
 from pathlib import Path
 
+import harness
 import numpy as np
 
 from moglow_jax.data import dataset as D
@@ -58,12 +55,8 @@ def main(argv=None) -> int:
         "frames": args.frames, "noise_m": args.noise_m, "closed_form_s": round(closed_s, 3),
         "fit_first_call_s": round(times[0], 3), "fit_second_call_s": round(times[1], 3), "write_and_read_s": round(io_s, 3),
         "mean_error_m": float(err.mean()), "max_error_m": float(err.max()),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "processor": platform.processor()},
-        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
     }
-    print(json.dumps(result, indent=2))
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    harness.write(args.out, harness.result(result), indent=2)
     return 0
 
 

@@ -1,6 +1,6 @@
 """Training throughput and matrix-product utilisation of every conditioner at the presets' sizes.
 
-    python benchmarks/conditioners.py --out benchmarks/results/conditioners.json
+    python benchmarks/conditioners.py --out benchmarks/results/train_conditioners.json
 
 Each row is ``run.py``'s training workload in a fresh subprocess (the trainer's compiled step, data parallel as
 the trainer runs it, median of ``--repeats`` steps after warm-up): frames/s, the step's matrix-product FLOPs
@@ -12,11 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
-import time
-from pathlib import Path
 
+import harness
 import run
 
 #: (row name, preset, model settings, batch or None for --batch): the `cpu` preset's conditioner, the others at its
@@ -53,17 +51,14 @@ def main(argv=None) -> int:
     peak = (before + after) / 2
     for r in rows:
         r["utilisation_of_matmul_peak"] = r["achieved_gflops"] / peak
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    result = {"machine": run.machine(), "commit": commit, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "command": " ".join([Path(sys.executable).name, *sys.argv]), "batch": args.batch, "frames": args.frames,
-              "matmul_f32_gflops_before_after": [before, after], "rows": rows}
+    result = harness.result({"batch": args.batch, "frames": args.frames,
+                             "matmul_f32_gflops_before_after": [before, after], "rows": rows})
     lines = ["| conditioner | step (s) | frames/s | matmul MFLOP per frame (counted) | GFLOP/s | of matmul peak |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {r['conditioner']} | {r['median_s']:.3f} | {r['frames_per_s']:,.0f} | {r['train_flops_per_frame'] / 1e6:.2f} | "
               f"{r['achieved_gflops']:.1f} | {100 * r['utilisation_of_matmul_peak']:.0f}% |" for r in rows]
+    harness.write(args.out, result, indent=2)
     print("\n".join(lines))
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=2))
     return 0
 
 

@@ -10,14 +10,13 @@ differences (the module's cost beyond jax's own import).
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import statistics
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import harness
+
+ROOT = harness.ROOT
 TARGETS = {
     "jax": "import jax",
     "moglow_jax.models.moglow": "import jax; import moglow_jax.models.moglow",
@@ -44,17 +43,13 @@ def main() -> None:
             times[name].append(time_import(statement))
     base = times["jax"]
     report = {
-        "python": platform.python_version(),
-        "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip(),
         "repeats": args.repeats,
         "median_s": {name: statistics.median(t) for name, t in times.items()},
         "median_beyond_jax_s": {name: statistics.median([a - b for a, b in zip(t, base)])
                                 for name, t in times.items() if name != "jax"},
         "times_s": times,
     }
-    print(json.dumps({k: report[k] for k in ("median_s", "median_beyond_jax_s")}, indent=2))
-    if args.out:
-        Path(args.out).write_text(json.dumps(report, indent=2))
+    harness.write(args.out, harness.result(report), indent=2)
 
 
 if __name__ == "__main__":

@@ -18,28 +18,33 @@ the two versions do not collide.
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import json
 import shutil
 import statistics
 import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import harness
 
 
 def load_baseline(src: Path):
+    """The other checkout's ``models.moglow``, imported as the package ``moglow_jax_baseline`` (a copy, so the two
+    versions do not collide; its imports are relative)."""
     package = src / "moglow_jax"
     if not (package / "models" / "moglow.py").is_file():
         raise SystemExit(f"paired_ab: {package} is not a moglow_jax package (expected {package}/models/moglow.py)")
-    folder = Path(tempfile.mkdtemp(prefix="moglow_baseline_"))
-    shutil.copytree(package, folder / "moglow_jax_baseline")
-    sys.path.insert(0, str(folder))
-    from moglow_jax_baseline.models import moglow as baseline  # noqa: E402
-
-    return baseline
+    copy = Path(tempfile.mkdtemp(prefix="moglow_baseline_")) / "moglow_jax_baseline"
+    shutil.copytree(package, copy)
+    spec = importlib.util.spec_from_file_location("moglow_jax_baseline", copy / "__init__.py",
+                                                  submodule_search_locations=[str(copy)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["moglow_jax_baseline"] = module
+    spec.loader.exec_module(module)
+    return importlib.import_module("moglow_jax_baseline.models.moglow")
 
 
 def op_counts(hlo_text: str) -> dict[str, int]:
@@ -76,7 +81,6 @@ def main():
     p.add_argument("--out", type=Path, default=None, help="also write the report here (JSON)")
     args = p.parse_args()
 
-    sys.path.insert(0, str(ROOT / "src"))
     import jax
     import jax.numpy as jnp
 
@@ -109,21 +113,11 @@ def main():
     grads_a = getattr(current, "upgrade_params", lambda p: p)(grads_a)
     grad_diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
                     zip(jax.tree_util.tree_leaves(grads_a), jax.tree_util.tree_leaves(grads_b)))
-    times = {"baseline": [], "current": []}
-    for i in range(args.pairs):
-        for name in (("baseline", "current") if i % 2 == 0 else ("current", "baseline")):
-            grad, params, poses, controls = steps[name]
-            t = time.perf_counter()
-            jax.block_until_ready(grad(params, poses, controls))
-            times[name].append(time.perf_counter() - t)
-    ratios = [b / a for a, b in zip(times["baseline"], times["current"])]
-    import platform
-    import subprocess
-
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
-    report = {
-        "what": args.what, "commit": commit.strip(), "machine": f"{platform.processor() or platform.machine()}, "
-        f"{len(jax.devices())} jax device(s)", "preset": args.preset, "overrides": args.set, "batch": args.batch,
+    times = harness.alternating({name: (lambda s=steps[name]: s[0](*s[1:])) for name in ("baseline", "current")},
+                                args.pairs)
+    ratio = harness.paired_ratio(times["current"], times["baseline"])
+    figures = {
+        "what": args.what, "preset": args.preset, "overrides": args.set, "batch": args.batch,
         "frames": args.frames, "pairs": args.pairs,
         "baseline_src": str(args.baseline_src), "loss_difference": float(jnp.max(jnp.abs(loss_a - loss_b))),
         "max_gradient_difference": grad_diff,
@@ -132,12 +126,10 @@ def main():
                                          for k in sorted(set(ops.get("baseline", {})) | set(ops.get("current", {})))
                                          if ops["baseline"].get(k, 0) != ops["current"].get(k, 0)} if ops else None,
         "baseline_median_s": statistics.median(times["baseline"]), "current_median_s": statistics.median(times["current"]),
-        "paired_ratio_median": statistics.median(ratios), "paired_ratio_p25_p75": statistics.quantiles(ratios, n=4)[::2],
+        "paired_ratio_median": ratio["median"], "paired_ratio_p25_p75": [ratio["p25"], ratio["p75"]],
         "baseline_s": times["baseline"], "current_s": times["current"],  # call by call, in the order of the pairs
     }
-    print(json.dumps(report, indent=2))
-    if args.out:
-        args.out.write_text(json.dumps(report, indent=1))
+    harness.write(args.out, harness.result(figures))
 
 
 if __name__ == "__main__":

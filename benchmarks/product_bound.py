@@ -19,9 +19,7 @@ one core each). ``--batch`` is the batch of one gradient.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,11 +87,10 @@ def main():
     p.add_argument("--repeats", type=int, default=9)
     p.add_argument("--out", type=Path, default=None, help="JSON output file")
     args = p.parse_args()
-    # As a script only: importing this module (the tests do) leaves sys.path alone.
-    sys.path[:0] = [str(ROOT / "src"), str(ROOT / "benchmarks")]
-
     import jax
-    from run import machine, matmul_gflops, model_cfg, random_model, summary, timed, train_flops_per_frame
+    from harness import result as report
+    from harness import summary, timed, write
+    from run import matmul_gflops, model_cfg, random_model, train_flops_per_frame
 
     from moglow_jax.models import moglow
 
@@ -121,16 +118,14 @@ def main():
     whole = summary(timed(grad, params, repeats=max(3, args.repeats // 3)))
     rate = matmul_gflops()
     result = {
-        "machine": machine(), "model": cfg.to_dict(), "batch": args.batch, "frames": args.frames,
+        "model": cfg.to_dict(), "batch": args.batch, "frames": args.frames,
         "matmul_gflops_2048": rate, "products": rows, "products_alone_s": floor, "gradient": whole,
         "share_outside_products": 1.0 - floor / whole["median_s"],
         "gradient_gflops": train_flops_per_frame(cfg) * args.batch * args.frames / whole["median_s"] / 1e9,
     }
     print(f"products alone {floor:.3f} s; whole gradient {whole['median_s']:.3f} s (median of {whole['n']}); "
           f"2048^3 matmul {rate:.0f} GFLOP/s")
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2))
+    write(args.out, report(result), indent=2)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -23,34 +22,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def machine() -> dict:
-    import jax
-    import jaxlib
-
-    cpu = platform.processor()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-            "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()], "python": platform.python_version()}
-
-
-def timed(fn, *args, repeats: int):
-    import jax
-
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        out.append(time.perf_counter() - t)
-    return out
+import harness
+from harness import summary, timed  # noqa: F401  (the workloads' timing, also used by product_bound.py)
 
 
 class CpuUsage:
@@ -69,12 +42,6 @@ class CpuUsage:
     def per_call(self, calls: int) -> dict:
         return {"cpu_user_s_per_call": self.user / calls, "cpu_system_s_per_call": self.system / calls,
                 "minor_page_faults_per_call": self.faults / calls, "cores_busy": (self.user + self.system) / self.wall}
-
-
-def summary(ts):
-    ts = sorted(ts)
-    q = lambda p: ts[min(len(ts) - 1, int(round(p * (len(ts) - 1))))]
-    return {"median_s": statistics.median(ts), "p25_s": q(0.25), "p75_s": q(0.75), "p99_s": q(0.99), "min_s": ts[0], "n": len(ts)}
 
 
 def matmul_gflops(n: int = 2048, repeats: int = 10) -> float:
@@ -296,7 +263,7 @@ def run_child(preset, what, overrides, hugepages_on: bool = True, **kw) -> dict:
         cmd += [f"--{k}", str(v)]
     from moglow_jax import hugepages
 
-    env = hugepages.environment(dict(os.environ, PYTHONPATH=str(ROOT / "src")), enable=hugepages_on)
+    env = hugepages.environment(dict(os.environ), enable=hugepages_on)
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         raise RuntimeError(f"benchmark child failed: {' '.join(cmd)}\n{res.stderr[-3000:]}")
@@ -365,8 +332,7 @@ def main():
     pages_on = args.hugepages == "on"
     pages = {"requested": args.hugepages, "thp_mode": hugepages.thp_mode(),
              "applied": hugepages.active(hugepages.environment(enable=pages_on))}
-    result = {"machine": {**machine(), "hugepages": pages}, "preset": args.preset, "overrides": args.set,
-              "command": " ".join([Path(sys.executable).name, *sys.argv]), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    result = {"hugepages": pages, "preset": args.preset, "overrides": args.set}
     result["matmul_f32_gflops"] = run_child(args.preset, "matmul", args.set, pages_on)["result"]["gflops"]
     whats = ["train", "sample", "stream"] if args.what == "all" else [args.what]
     for what in whats:
@@ -387,11 +353,7 @@ def main():
             result["scaling"] = scaling(args.preset, args.set, max(3, args.repeats // 2), args.devices, pages_on)
             if args.out:
                 plot_scaling(result["scaling"], Path(args.out).with_suffix(".png"))
-    text = json.dumps(result, indent=2)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
-    print(text)
+    harness.write(args.out, harness.result(result), indent=2)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import harness
+
+ROOT = harness.ROOT
 
 WORKER = r'''
 import dataclasses, json, os, pickle, sys
@@ -123,11 +125,7 @@ def main() -> None:
             continue
         report[name] = {k: float(np.max(np.abs(np.asarray(ours[name][k]) - np.asarray(theirs[name][k]))))
                         for k in ours[name]}
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
-    result = {"commit": commit, "baseline_src": args.baseline_src, "max_abs_difference": report}
-    print(json.dumps(result, indent=1))
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=1))
+    harness.write(args.out, harness.result({"baseline_src": args.baseline_src, "max_abs_difference": report}))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,8 @@ import json
 import statistics
 from pathlib import Path
 
+import harness
+
 
 def facts(run: Path, target: float) -> dict:
     cfg = json.loads((run / "config.json").read_text())
@@ -51,8 +53,7 @@ def main(argv=None) -> int:
         reach = (f"at most {r['reached']['wall_s'] / 60:.1f} min ({r['reached']['step']:,} steps)" if r["reached"]
                  else "not reached")
         print(f"| {r['run']} | {r['median_steps_per_s']:.2f} | {r['frames_per_s']:,.0f} | {vals} | {reach} |")
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=2))
+    harness.write(args.out, harness.result({"target": args.target, "runs": rows}), indent=2)
     return 0
 
 

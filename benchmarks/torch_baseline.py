@@ -38,10 +38,9 @@ import resource
 import statistics
 import subprocess
 import sys
-import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import harness
+import run
 
 
 def by_layer(params) -> dict:
@@ -161,13 +160,9 @@ def check_same_function(cfg, model, jax_params, poses, controls, keep, rtol: flo
 
 
 def child(args) -> dict:
-    sys.path.insert(0, str(ROOT / "src"))
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import run as harness
-
     from moglow_jax.training import devices
 
-    cfg = harness.model_cfg(args.preset, args.set)
+    cfg = run.model_cfg(args.preset, args.set)
     if cfg.network != "lstm" or cfg.scale_kind != "sigmoid" or cfg.global_dim != 0 or cfg.num_layers < 1:
         raise SystemExit("torch_baseline: the PyTorch model covers the paper's LSTM conditioner with the sigmoid scale "
                          f"and no global conditioning; got network={cfg.network}, scale_kind={cfg.scale_kind}, "
@@ -182,7 +177,7 @@ def child(args) -> dict:
     torch.set_num_threads(args.threads or os.cpu_count())
     n = args.frames + cfg.tau + cfg.lookahead
     t_frames = args.frames
-    poses, controls, params = harness.random_model(cfg, args.batch, args.frames)
+    poses, controls, params = run.random_model(cfg, args.batch, args.frames)
     # Non-zero output layers, so that every gradient the check compares is non-zero.
     out_layer = params["coupling"]["conditioner"]["out"]
     out_layer["w"] = 0.01 * jax.random.normal(jax.random.PRNGKey(2), out_layer["w"].shape)
@@ -216,7 +211,7 @@ def child(args) -> dict:
     timers = {}
     if args.only in ("both", "jax"):
         # The same parameters and windows as the PyTorch model, so both timed steps start from one state.
-        compiled, state, batch, t_lower, t_compile = harness.build_train_step(cfg, args.batch, args.frames, params)
+        compiled, state, batch, t_lower, t_compile = run.build_train_step(cfg, args.batch, args.frames, params)
         out["jax_compile_s"] = t_lower + t_compile
         holder = [state]
 
@@ -233,18 +228,7 @@ def child(args) -> dict:
 def time_alternating(timers: dict, pairs: int, frames: int) -> dict:
     """Each timer warmed up twice, then ``pairs`` calls of each in ABBA order; per-call times, their summary and
     the per-pair speedup (torch time / jax time) when both sides run."""
-    import run as harness  # on the path: child() put benchmarks/ there
-
-    for fn in timers.values():  # warm-up: compile / allocator and thread-pool start
-        fn()
-        fn()
-    times = {name: [] for name in timers}
-    names = list(timers)
-    for i in range(pairs):
-        for name in names if i % 2 == 0 else names[::-1]:  # ABBA...
-            t = time.perf_counter()
-            timers[name]()
-            times[name].append(time.perf_counter() - t)
+    times = harness.alternating(timers, pairs, warmup=2)  # warm-up: compile / allocator and thread-pool start
     out = {}
     for name, ts in times.items():
         out[name] = {**harness.summary(ts), "frames_per_s": frames / statistics.median(ts), "calls_s": ts}
@@ -316,30 +300,19 @@ def main():
     if args.child:
         print(json.dumps(child(args)))
         return
-    sys.path.insert(0, str(ROOT / "src"))
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import importlib.util
-
-    import run as harness
 
     from moglow_jax import hugepages
 
     if importlib.util.find_spec("torch") is None:
         raise SystemExit("torch_baseline: PyTorch is not installed in this environment (.venv/bin/pip install torch)")
-    env = hugepages.environment(dict(os.environ, PYTHONPATH=str(ROOT / "src")), enable=args.hugepages == "on")
+    env = hugepages.environment(dict(os.environ), enable=args.hugepages == "on")
     res = subprocess.run([sys.executable, __file__, "--child", *sys.argv[1:]], capture_output=True, text=True, env=env)
     if res.returncode != 0:
         raise SystemExit(f"torch_baseline: the timed run failed:\n{res.stderr[-3000:]}")
     result = json.loads(res.stdout.strip().splitlines()[-1])
-    result = {"machine": {**harness.machine(), "hugepages": args.hugepages},
-              "matmul_f32_gflops": harness.matmul_gflops(),
-              "command": " ".join([Path(sys.executable).name, *sys.argv]), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-              **result}
-    short = {k: ({kk: vv for kk, vv in v.items() if kk != "calls_s"} if isinstance(v, dict) else v)
-             for k, v in result.items() if k != "config"}
-    print(json.dumps(short, indent=1))
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=1))
+    result = harness.result({"hugepages": args.hugepages, "matmul_f32_gflops": run.matmul_gflops(), **result})
+    harness.write(args.out, result)
 
 
 if __name__ == "__main__":

@@ -13,27 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
-import subprocess
-import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def paired(fn_a, fn_b, pairs: int) -> tuple[list[float], list[float]]:
-    import jax
-
-    times = ([], [])
-    for i in range(pairs):
-        for which in ((0, 1) if i % 2 == 0 else (1, 0)):
-            t = time.perf_counter()
-            jax.block_until_ready((fn_a, fn_b)[which]())
-            times[which].append(time.perf_counter() - t)
-    return times
+import harness
 
 
 def main() -> None:
@@ -46,7 +30,6 @@ def main() -> None:
     p.add_argument("--pairs", type=int, default=16)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args()
-    sys.path.insert(0, str(ROOT / "src"))
     import jax
     import jax.numpy as jnp
 
@@ -80,18 +63,15 @@ def main() -> None:
     for name, (variant, plain) in variants.items():
         a, b = jax.block_until_ready(variant()), jax.block_until_ready(plain())  # compile, and compare the outputs
         diff = max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
-        t_variant, t_plain = paired(variant, plain, args.pairs)
-        ratios = [v / q for v, q in zip(t_variant, t_plain)]
-        report[name] = {"variant_median_s": statistics.median(t_variant), "plain_median_s": statistics.median(t_plain),
-                        "ratio_median": statistics.median(ratios), "ratio_p25_p75": statistics.quantiles(ratios, n=4)[::2],
-                        "max_output_difference": diff}
+        times = harness.alternating({"variant": variant, "plain": plain}, args.pairs)
+        ratio = harness.paired_ratio(times["variant"], times["plain"])
+        report[name] = {"variant_median_s": statistics.median(times["variant"]),
+                        "plain_median_s": statistics.median(times["plain"]), "ratio_median": ratio["median"],
+                        "ratio_p25_p75": [ratio["p25"], ratio["p75"]], "max_output_difference": diff}
         print(name, json.dumps(report[name]), flush=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
-    result = {"commit": commit, "machine": f"{platform.machine()}, {len(jax.devices())} jax device(s)", "preset": args.preset,
-              "batch": args.batch, "frames": args.frames, "sample_batch": args.sample_batch,
-              "sample_frames": args.sample_frames, "pairs": args.pairs, "variants": report}
-    if args.out:
-        args.out.write_text(json.dumps(result, indent=1))
+    harness.write(args.out, harness.result({
+        "preset": args.preset, "batch": args.batch, "frames": args.frames, "sample_batch": args.sample_batch,
+        "sample_frames": args.sample_frames, "pairs": args.pairs, "variants": report}))
 
 
 if __name__ == "__main__":

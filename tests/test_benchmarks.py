@@ -45,3 +45,32 @@ def test_flops_counted_from_the_jaxpr_equal_the_shape_formula(network):
     counted = flops.matmul_flops(lambda p: moglow.nll(cfg, p, poses, controls), params)
     lu = cfg.flow_steps * 2 * 2 * cfg.pose_dim**3
     assert counted == pytest.approx(run.flops_per_frame(cfg) * 3 * 5 + lu, rel=1e-12)
+
+
+def test_harness_alternates_pairs_and_writes_one_schema(tmp_path):
+    harness = _load("harness")
+    calls = []
+    times = harness.alternating({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, pairs=4, warmup=1)
+    assert calls == ["a", "b"] + ["a", "b", "b", "a", "a", "b", "b", "a"]  # one warm-up each, then ABBA
+    assert [len(t) for t in times.values()] == [4, 4] and all(t > 0 for t in times["a"] + times["b"])
+    ratio = harness.paired_ratio([2.0, 4.0, 6.0], [1.0, 2.0, 2.0])
+    assert ratio["median"] == pytest.approx(2.0) and ratio["pairs"] == 3 and ratio["p25"] <= 2.0 <= ratio["p75"]
+    report = harness.result({"x": 1})
+    assert set(report) == {"machine", "commit", "command", "date", "figures"} and report["figures"] == {"x": 1}
+    assert report["machine"]["cores"] >= 1 and len(report["commit"].split("-")[0]) == 40
+    harness.write(tmp_path / "r.json", report)
+    import json
+
+    assert json.loads((tmp_path / "r.json").read_text()) == report
+
+
+def test_every_result_file_has_the_schema():
+    import json
+
+    for path in sorted((BENCHMARKS / "results").glob("*.json")):
+        assert set(json.loads(path.read_text())) == {"machine", "commit", "command", "date", "figures"}, path.name
+
+
+def test_benchmark_scripts_leave_sys_path_alone():
+    for path in BENCHMARKS.glob("*.py"):
+        assert "sys.path" not in path.read_text(), path.name
