@@ -92,6 +92,34 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_judge(args) -> int:
+    from .evaluation.style_judge import JudgeConfig, train_judge
+
+    report = train_judge(args.out, args.data, JudgeConfig(steps=args.steps, seed=args.seed), args.max_clips,
+                         progress=not args.quiet)
+    print(json.dumps({"out": args.out, "chosen_step": report["chosen_step"], "val_accuracy": report["val"]["accuracy"],
+                      "test_accuracy": (report["test"] or {}).get("accuracy")}, indent=2))
+    return 0
+
+
+def _style_section(args) -> None:
+    """With --judge, the style evaluation of the style-conditioned runs; without, say that it was not measured."""
+    from .evaluation.style_eval import evaluate_style, is_style_conditioned
+    from .runs import Run
+
+    styled = [r for r in args.runs if is_style_conditioned(Run(r).config())]
+    if not styled:
+        if args.judge:
+            print("evaluate --judge: none of the runs is style-conditioned; no style evaluation", file=sys.stderr)
+        return
+    if not args.judge:
+        print(f"evaluate: {', '.join(styled)} style-conditioned: style control not measured (give --judge, a folder "
+              f"written by `moglow-jax judge`)", file=sys.stderr)
+        return
+    evaluate_style(styled, Path(args.out) / "style", args.judge, args.split, args.data, max(1, min(args.samples, 3)),
+                   args.max_clips, args.seed, args.temperature)
+
+
 def cmd_evaluate(args) -> int:
     if args.paths is not None or args.csv_paths:
         from .evaluation.paths import evaluate_paths
@@ -109,6 +137,8 @@ def cmd_evaluate(args) -> int:
     out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed,
                         args.temperature, args.on_mismatch, lock=not args.no_foot_locking)
     print(json.dumps(out["summary"], indent=2))
+    if not args.bvh_dir:
+        _style_section(args)
     return 0
 
 
@@ -150,9 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--temperature", type=float, default=1.0, help="scale of the prior's standard deviation, >= 0")
     s.add_argument("--samples", type=int, default=1, help="independent samples along the same path")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--style", default=None, help="style label for style-conditioned runs")
+    s.add_argument("--style", default=None,
+                   help="style-conditioned runs: a style (elderly) or a mixture (elderly=0.5,youthful=0.5); default normal")
     s.add_argument("--render-frames", type=int, default=300,
-                   help="frames of the motion to animate (default 300: 15 s at 20 fps; the GIF shows 10 per second)")
+                   help="frames of the motion to animate (default 300: 15 s at 20 fps; the GIF shows 10 per second; "
+                        "0: no animation, the still picture only)")
     s.add_argument("--bvh", action="store_true",
                    help="also write one BVH file per sample on the capture's rig (joint names, hierarchy, units)")
     s.add_argument("--bvh-fps", type=float, default=None, help="frame rate of the BVH files (default: the capture's)")
@@ -196,7 +228,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frames of one long rollout per path and speed (non-finite frames, poses outside the data; 0: none)")
     e.add_argument("--start", choices=("mean", "real"), default="mean",
                    help="start each path from the mean pose (default) or from a real clip's first frames")
+    e.add_argument("--judge", default=None,
+                   help="a style judge's folder (`moglow-jax judge`): also score style-conditioned runs' style control")
     e.set_defaults(func=cmd_evaluate)
+
+    j = sub.add_parser("judge", help="train a style (and content) classifier on the train split, to judge samples' style")
+    j.add_argument("--out", required=True, help="folder for the judge (config.json, params.npz, report.json)")
+    j.add_argument("--data", default=None, help="dataset folder")
+    j.add_argument("--steps", type=int, default=3000)
+    j.add_argument("--max-clips", type=int, default=0, help="limit the training clips (0: all)")
+    j.add_argument("--seed", type=int, default=0)
+    j.add_argument("--quiet", action="store_true")
+    j.set_defaults(func=cmd_judge)
 
     d = sub.add_parser("download", help="fetch the Bandai-Namco dataset 2 (verified, resumable)")
     d.add_argument("--dest", required=True, help="destination folder")

@@ -25,6 +25,7 @@ from ..data import folders
 from ..data.features import Skeleton, place_poses
 from ..models import registry
 from ..runs.run_dir import Run, load_params
+from ..synthesis.styles import style_vector
 from . import metrics as M
 from .likelihood import evaluate_windows
 
@@ -44,14 +45,16 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mism
     return D.spread(clips, max_clips)
 
 
-def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[tuple]:
+def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0,
+              styles=None) -> list[tuple]:
     """Per clip: local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip and their sampled contacts
     ``(S, F - tau, 4)`` (``None`` for a model without them).
 
     The autoregressive models roll out every clip's ``samples`` characters in one batch (one compiled rollout
     for the whole evaluation): controls after a clip's end repeat its last control, and, the rollout being
     causal, frames after the end never influence the frames kept. Their latents come from one key per seed.
-    The fixed-length model samples each clip on its own (its windows see the whole clip's controls)."""
+    The fixed-length model samples each clip on its own (its windows see the whole clip's controls).
+    A style-conditioned model is asked for each clip's own style (``styles``: a ``(7,)`` vector per clip instead)."""
     m, spec = cfg.model, registry.spec(cfg.model_type)
     xs = [normaliser.poses(c.features.pose_vectors()).astype(np.float32) for c in clips]
     cs = [normaliser.controls(c.features.controls).astype(np.float32) for c in clips]
@@ -65,7 +68,13 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         controls = jnp.asarray(np.repeat(np.stack([pad(c) for c in cs]), samples, axis=0))
         x0 = jnp.asarray(np.repeat(np.stack([x[: m.tau] for x in xs]), samples, axis=0))
         n = longest - m.tau
-        rolled = jax.jit(lambda p, k: spec.rollout(m, p, k, controls, x0, temperature, n))(params, jax.random.PRNGKey(seed))
+        g = None
+        if getattr(m, "global_dim", 0):
+            vectors = styles if styles is not None else [style_vector(c.style if c.style in D.STYLES else None)
+                                                         for c in clips]
+            g = jnp.asarray(np.repeat(np.stack(vectors), samples, axis=0).astype(np.float32))
+        rolled = jax.jit(lambda p, k, g: spec.rollout(m, p, k, controls, x0, temperature, n, g))(params,
+                                                                                               jax.random.PRNGKey(seed), g)
         rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
         outs = [rolled[i, :, tau - m.tau : len(c) - m.tau] for i, c in enumerate(cs)]
     return [normaliser.joints_and_contacts(np.asarray(out, np.float64)) for out in outs]

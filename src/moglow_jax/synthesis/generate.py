@@ -19,12 +19,16 @@ from ..data.features import place_poses
 from ..models import registry
 from ..runs.run_dir import Run
 from . import paths, render
+from .styles import style_vector
 
 
 def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int,
-                   style: str | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+                   style=None) -> tuple[np.ndarray, np.ndarray | None]:
     """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units), and the
     sampled foot contacts ``(samples, F, 4)`` in {0, 1} (``None`` for a model without them).
+
+    ``style`` (style-conditioned runs): a request for :func:`.styles.style_vector` (``elderly``,
+    ``elderly=0.5,youthful=0.5``; None: ``normal``), or a ``(7,)`` vector of weights.
 
     Autoregressive models: frames ``0 .. tau-1`` are the initial state; the model generates the rest.
     """
@@ -41,10 +45,11 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
         x0 = jnp.zeros((num_samples, m.tau, m.pose_dim), jnp.float32)
         g = None
         if m.global_dim:
-            if (style or "normal") not in STYLES:
-                raise ValueError(f"unknown style {style!r}; choose from {list(STYLES)}")
-            g = np.zeros((num_samples, m.global_dim), np.float32)
-            g[:, STYLES.index(style or "normal")] = 1.0
+            vector = style_vector(style) if style is None or isinstance(style, str) else np.asarray(style, np.float32)
+            if vector.shape != (m.global_dim,):
+                raise ValueError(f"style: the run takes {m.global_dim} global conditioning values (one per style of "
+                                 f"{list(STYLES)}), got a vector of shape {vector.shape}")
+            g = np.repeat(vector[None], num_samples, axis=0)
         rollout = jax.jit(lambda p, k, c, x0, g: spec.rollout(m, p, k, c, x0, temperature, n, g))
         z = np.asarray(rollout(params, key, jnp.asarray(c), x0, g))
         x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
@@ -87,8 +92,8 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,
              fps=cfg.fps, joints=np.array(joints), temperature=temperature, seed=seed, **extra)
     feet = render.planted_feet(shown[0], joints, cfg.fps, None if contacts is None else contacts[0])
-    files = render.render_animation(shown[0], parents, root[:, :2], out_dir / "sample", cfg.fps, max_frames=render_frames,
-                                    footprints=feet)
+    files = [] if render_frames <= 0 else render.render_animation(shown[0], parents, root[:, :2], out_dir / "sample",
+                                                                   cfg.fps, max_frames=render_frames, footprints=feet)
     files.append(render.render_still(shown[0], parents, root[:, :2], out_dir / "sample.png", footprints=feet))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
                "samples": num_samples, "path": csv_file or path, "temperature": temperature,

@@ -1,0 +1,113 @@
+"""Style as a measured control: a style judge's accuracy on a style-conditioned model's samples, next to real.
+
+For every style-conditioned run, per requested style: the judge's accuracy on the real clips of a split (the
+ceiling), on samples along those clips' own controls asked for the clip's style, and on samples along synthetic
+paths asked for each style; the ratio sample / real (target: at least 0.8 for every style); and the motion
+metrics of the samples, per style. Writes ``style.json`` and ``style.md``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..data import dataset as D
+from ..data.features import place_poses
+from ..models import registry
+from ..runs.run_dir import load_params
+from ..synthesis import paths as P
+from ..synthesis.generate import generate_poses
+from .evaluate import _generate, motion_metrics
+from .paths import SPEEDS
+from .style_judge import StyleJudge
+
+#: Share of the judge's accuracy on real clips that its accuracy on samples must reach, per style.
+TARGET_RATIO = 0.8
+
+
+def is_style_conditioned(cfg) -> bool:
+    return bool(getattr(cfg, "condition_on_style", False)) and getattr(cfg.model, "global_dim", 0) == len(D.STYLES)
+
+
+def _accuracy(judged: dict, style: str) -> float:
+    return judged["per_style_accuracy"].get(style, float("nan"))
+
+
+def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
+                   seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
+                   path_frames: int = 200) -> dict:
+    """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``."""
+    judge = StyleJudge.load(judge_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for run in runs:
+        cfg, params, normaliser = load_params(run)
+        if not is_style_conditioned(cfg):
+            raise ValueError(f"evaluate --judge: {run} is not style-conditioned (train with --set condition_on_style=true)")
+        if not registry.spec(cfg.model_type).autoregressive:
+            raise ValueError(f"evaluate --judge: {run} is a {cfg.model_type} model; style evaluation takes autoregressive models")
+        m = cfg.model
+        clips = [c for c in D.load_split(split, data_dir, cfg.features, max_clips=max_clips)
+                 if c.style in D.STYLES and c.features.num_frames > m.tau + judge.cfg.window]
+        joints = list(clips[0].features.skeleton.pose_joints)
+        toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
+        real = judge.judge_clips([(c.features.poses, c.features.controls, c.style) for c in clips])
+        generated = _generate(cfg, params, normaliser, clips, samples, seed, m.tau, temperature)
+        sampled = [(poses[s], c.features.controls[m.tau :], c.style)
+                   for c, (poses, _) in zip(clips, generated) for s in range(samples)]
+        along_controls = judge.judge_clips(sampled)
+        worlds = {s: [] for s in D.STYLES}
+        for c, (poses, _) in zip(clips, generated):
+            worlds[c.style] += [place_poses(p, c.features.root[m.tau :]) for p in poses]
+        along_paths = {}
+        for route in path_names:
+            root, controls = P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, SPEEDS["walk"], None,
+                                         cfg.root_sigma_s, cfg.heading_sigma_s)
+            judged = []
+            for style in D.STYLES:
+                poses, _ = generate_poses(cfg, params, normaliser, controls, samples, temperature, seed, style)
+                judged += [(p[m.tau :], controls[m.tau : len(p)], style) for p in poses]
+            along_paths[route] = judge.judge_clips(judged)
+        per_style = {}
+        for style in D.STYLES:
+            ceiling = _accuracy(real, style)
+            on_controls = _accuracy(along_controls, style)
+            on_paths = float(np.nanmean([_accuracy(j, style) for j in along_paths.values()]))
+            per_style[style] = {
+                "real_accuracy": ceiling, "sample_accuracy_controls": on_controls, "sample_accuracy_paths": on_paths,
+                "ratio_controls": on_controls / ceiling if ceiling else float("nan"),
+                "ratio_paths": on_paths / ceiling if ceiling else float("nan"),
+                **(motion_metrics(worlds[style], cfg.fps, toes) if worlds[style] else {}),
+            }
+        met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
+        row = {"run": Path(run).name, "split": split, "samples": samples, "temperature": temperature,
+               "clips": len(clips), "judge": str(judge_dir), "real": real, "along_controls": along_controls,
+               "along_paths": along_paths, "per_style": per_style, "target_ratio": TARGET_RATIO, "target_met": met}
+        rows.append(row)
+        print(json.dumps({"run": row["run"], "real": real["accuracy"], "controls": along_controls["accuracy"],
+                          "paths": {k: v["accuracy"] for k, v in along_paths.items()}, "target_met": met}), flush=True)
+    summary = {"rows": rows, "styles": list(D.STYLES)}
+    (out_dir / "style.json").write_text(json.dumps(summary, indent=1))
+    (out_dir / "style.md").write_text(style_table(rows))
+    return summary
+
+
+def style_table(rows: list[dict]) -> str:
+    lines = []
+    for row in rows:
+        lines += [f"### {row['run']} ({row['split']} split, {row['clips']} clips, {row['samples']} samples each, "
+                  f"temperature {row['temperature']})", "",
+                  "| style | judge on real | on samples, clips' controls | on samples, paths | ratio (controls / paths) "
+                  "| skating | stance | jerk |", "|---|---|---|---|---|---|---|---|"]
+        for style, r in row["per_style"].items():
+            lines.append(f"| {style} | {r['real_accuracy']:.2f} | {r['sample_accuracy_controls']:.2f} | "
+                         f"{r['sample_accuracy_paths']:.2f} | {r['ratio_controls']:.2f} / {r['ratio_paths']:.2f} | "
+                         f"{r.get('skate_fraction', float('nan')):.3f} | {r.get('stance_fraction', float('nan')):.3f} | "
+                         f"{r.get('jerk_ms3', float('nan')):.0f} |")
+        lines += ["", f"Overall: real {row['real']['accuracy']:.2f}, samples along controls "
+                  f"{row['along_controls']['accuracy']:.2f}; target (every ratio >= {row['target_ratio']}): "
+                  f"{'met' if row['target_met'] else 'not met'}.", ""]
+    return "\n".join(lines)

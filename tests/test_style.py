@@ -1,0 +1,95 @@
+"""Style: requests and mixtures, a run saved before the transformer and base settings, the judge, and the style
+evaluation of a style-conditioned run (`evaluate --judge`) with `sample --style` mixtures."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moglow_jax import cli
+from moglow_jax.data.dataset import STYLES
+from moglow_jax.models import moglow as mg
+from moglow_jax.runs.config import TrainConfig
+from moglow_jax.synthesis.styles import blend, style_vector
+
+from .conftest import x64_context
+
+FIXTURE = json.loads((Path(__file__).parent / "fixtures" / "style_run_before.json").read_text())
+
+
+def test_style_requests_are_convex_combinations_of_the_one_hot_styles():
+    np.testing.assert_array_equal(style_vector("elderly"), np.eye(7, dtype=np.float32)[STYLES.index("elderly")])
+    np.testing.assert_array_equal(style_vector(None), np.eye(7, dtype=np.float32)[STYLES.index("normal")])
+    mix = style_vector("elderly=3,youthful=1")
+    np.testing.assert_allclose(mix[[STYLES.index("elderly"), STYLES.index("youthful")]], [0.75, 0.25], rtol=1e-6)
+    assert mix.min() >= 0 and mix.sum() == pytest.approx(1.0)
+    steps = blend("elderly", "youthful", 5)
+    assert [t for t, _ in steps] == pytest.approx([0, 0.25, 0.5, 0.75, 1])
+    for t, v in steps:
+        np.testing.assert_allclose(v, (1 - t) * style_vector("elderly") + t * style_vector("youthful"), atol=1e-7)
+    for bad, match in (("grumpy", "unknown style 'grumpy'"), ("elderly=-1", "finite number >= 0"),
+                       ("elderly=0", "sum to 0"), ("elderly=x", "must be a number")):
+        with pytest.raises(ValueError, match=match):
+            style_vector(bad)
+
+
+def test_a_style_run_saved_before_loads_and_computes_the_same():
+    cfg = TrainConfig.from_dict(FIXTURE["config"])
+    m = cfg.model
+    assert cfg.condition_on_style and m.global_dim == 7 and (m.transformer, m.base) == ("affine", "normal")
+    with x64_context():
+        poses = jax.random.normal(jax.random.PRNGKey(0), (2, 20, m.pose_dim), jnp.float64)
+        controls = jax.random.normal(jax.random.PRNGKey(1), (2, 20, m.control_dim), jnp.float64)
+        g = jnp.asarray(np.eye(7)[[1, 6]], jnp.float64)
+        params = mg.init(m, jax.random.PRNGKey(2), poses, controls, g, dtype=jnp.float64)
+        x = mg.sample(m, params, jax.random.PRNGKey(3), controls, poses[:, : m.tau], 0.7, 20 - m.tau, g)
+        np.testing.assert_allclose(float(mg.nll(m, params, poses, controls, g)), FIXTURE["nll"], rtol=1e-10)
+        np.testing.assert_allclose(float(jnp.sum(jnp.abs(x))), FIXTURE["sample_abs_sum"], rtol=1e-9)
+        np.testing.assert_allclose(float(jnp.sum(x)), FIXTURE["sample_sum"], rtol=1e-9, atol=1e-9)
+
+
+QUICK = ["steps=3", "batch_size=4", "window_frames=10", "max_clips=14", "hidden=8", "flow_steps=2", "val_every=100",
+         "val_windows=4", "checkpoint_every=100", "condition_on_style=true"]
+
+
+def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp_path, feature_cache, capsys):
+    os.environ["MOGLOW_CACHE"] = str(feature_cache)
+    try:
+        judge = tmp_path / "judge"
+        assert cli.main(["judge", "--out", str(judge), "--data", str(data_dir), "--steps", "300", "--max-clips", "84",
+                         "--quiet"]) == 0
+        report = json.loads((judge / "report.json").read_text())
+        # Seven styles: chance is 1/7; the judge must beat it by a clear margin on held-out clips.
+        assert report["val"]["accuracy"] > 0.5 and report["val"]["clips"] >= 14
+        assert np.asarray(report["val"]["confusion"]).sum() == report["val"]["clips"]
+        run = tmp_path / "styled"
+        sets = [a for o in QUICK for a in ("--set", o)]
+        assert cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet", *sets]) == 0
+        capsys.readouterr()
+        out = tmp_path / "eval"
+        base = ["evaluate", "--runs", str(run), "--data", str(data_dir), "--split", "val", "--max-clips", "7",
+                "--samples", "1", "--no-foot-locking", "--out", str(out)]
+        assert cli.main(base) == 0
+        assert "style control not measured (give --judge" in capsys.readouterr().err
+        assert cli.main(base + ["--judge", str(judge)]) == 0
+        style = json.loads((out / "style" / "style.json").read_text())["rows"][0]
+        assert set(style["per_style"]) == set(STYLES) and style["real"]["clips"] >= 1
+        for r in style["per_style"].values():
+            assert 0.0 <= r["sample_accuracy_paths"] <= 1.0
+        assert "| elderly |" in (out / "style" / "style.md").read_text()
+        assert cli.main(base + ["--judge", str(tmp_path / "nowhere")]) == 2
+        assert "is not a style judge" in capsys.readouterr().err
+        # A mixture of styles is a sampling request like any other.
+        samples = tmp_path / "mix"
+        assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--render-frames", "0",
+                         "--style", "elderly=0.5,youthful=0.5", "--no-foot-locking"]) == 0
+        assert (samples / "samples.npz").exists()
+        assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--style", "grumpy"]) == 2
+    finally:
+        os.environ.pop("MOGLOW_CACHE", None)
