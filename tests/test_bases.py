@@ -67,14 +67,19 @@ def test_flow_with_a_student_t_base(x64):
     x = jax.random.normal(jax.random.PRNGKey(0), (16, 4), jnp.float64)
     params = perturb(flow.init(jax.random.PRNGKey(1), x), jax.random.PRNGKey(2))
     base = flows.StudentT(3.0)
-    z, log_det = flow.inverse(params, x)
-    np.testing.assert_allclose(flows.log_prob(flow, params, x, base=base), scipy_log_pdf("student_t_3", np.asarray(z))
-                               + np.asarray(log_det), rtol=1e-10)
-    dist = flows.as_distribution(flow, params, base=base)
-    samples, log_p = dist.sample_and_log_prob(seed=jax.random.PRNGKey(3), sample_shape=(7,))
-    np.testing.assert_allclose(log_p, flows.log_prob(flow, params, samples, base=base), rtol=1e-10)
-    latents = base.sample(jax.random.PRNGKey(3), (7, 4), jnp.float64)
-    np.testing.assert_allclose(samples, flow.forward(params, latents)[0], rtol=1e-10)
+
+    @jax.jit
+    def compute(params, x):
+        dist = flows.as_distribution(flow, params, base=base)
+        samples, log_p = dist.sample_and_log_prob(seed=jax.random.PRNGKey(3), sample_shape=(7,))
+        latents = base.sample(jax.random.PRNGKey(3), (7, 4), jnp.float64)
+        return (flow.inverse(params, x), flows.log_prob(flow, params, x, base=base), samples, log_p,
+                flows.log_prob(flow, params, samples, base=base), flow.forward(params, latents)[0])
+
+    (z, log_det), log_p_x, samples, log_p, ours, decoded = compute(params, x)
+    np.testing.assert_allclose(log_p_x, scipy_log_pdf("student_t_3", np.asarray(z)) + np.asarray(log_det), rtol=1e-10)
+    np.testing.assert_allclose(log_p, ours, rtol=1e-10)
+    np.testing.assert_allclose(samples, decoded, rtol=1e-10)
 
 
 def test_moglow_likelihood_and_sampler_take_the_base():
@@ -83,18 +88,23 @@ def test_moglow_likelihood_and_sampler_take_the_base():
     poses, controls = jax.random.normal(key, (2, 10, 6)), jax.random.normal(key, (2, 10, 2))
     params = perturb(mg.init(cfg, key, poses, controls), jax.random.PRNGKey(1))
     student = replace(cfg, base="student_t", base_df=4.0)
-    z = mg.encode(cfg, params, poses, controls)
-    gauss_ll = mg.frame_log_likelihood(cfg, params, poses, controls)
-    t_ll = mg.frame_log_likelihood(student, params, poses, controls)
+    n = 8
+
+    @jax.jit
+    def compute(params):
+        z = mg.encode(cfg, params, poses, controls)
+        lls = [mg.frame_log_likelihood(cfg, params, poses, controls),
+               mg.frame_log_likelihood(student, params, poses, controls),
+               mg.frame_log_likelihood(cfg, params, poses, controls, base=flows.StudentT(4.0))]
+        sampled = mg.sample(student, params, jax.random.PRNGKey(5), controls, poses[:, :2], 1.0, n)
+        return z, lls, mg.encode(student, params, jnp.concatenate([poses[:, :2], sampled], 1), controls)
+
+    z, (gauss_ll, t_ll, t_ll_given), encoded = compute(params)
     # The same flow: the two likelihoods differ by the two bases' densities of the same latents.
     np.testing.assert_allclose(t_ll - gauss_ll, flows.StudentT(4.0).log_prob(z) - flows.StandardNormal().log_prob(z),
                                rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(mg.frame_log_likelihood(cfg, params, poses, controls, base=flows.StudentT(4.0)), t_ll,
-                               rtol=1e-6)
+    np.testing.assert_allclose(t_ll_given, t_ll, rtol=1e-6)
     # The sampler decodes the base's draws: its poses encode back to the Student-t latents of the same key.
-    n = 8
-    sampled = mg.sample(student, params, jax.random.PRNGKey(5), controls, poses[:, :2], 1.0, n)
     keys = jax.random.split(jax.random.PRNGKey(5), n)
     latents = jnp.stack([flows.StudentT(4.0).sample(k, (2, 6)) for k in keys], axis=1)
-    np.testing.assert_allclose(mg.encode(student, params, jnp.concatenate([poses[:, :2], sampled], 1), controls),
-                               latents, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(encoded, latents, rtol=1e-3, atol=1e-3)

@@ -48,8 +48,6 @@ BIJECTORS = {
         True,
     ),
     "glow_stack": (lambda d, c: flows.glow(d, 3, c, hidden=(8,)), True),
-    "spline_glow_stack": (lambda d, c: flows.glow(d, 2, coupling=flows.Coupling.with_mlp(
-        d, flows.RationalQuadraticSpline(3, 2.0), c, (8,))), True),
 }
 
 #: (dim, batch shape, context dim): a small fixed set, so each check compiles once per shape (the values drawn

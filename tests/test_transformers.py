@@ -33,13 +33,13 @@ def test_spline_equals_distrax_inside_and_outside_the_interval(scale, x64):
     h = scale * jax.random.normal(k_h, (200, spline.num_params(CHANNELS)), jnp.float64)
     x = 2.5 * jax.random.normal(k_x, (200, CHANNELS), jnp.float64)
     assert 0.1 < float(jnp.mean(jnp.abs(x) > BOUND)) < 0.5  # both regions are exercised
-    reference = distrax_spline(h)
-    z, log_det = spline.normalise(x, h)
-    z_ref, ld_ref = reference.forward_and_log_det(x)
+    # Both directions of both splines in one compiled function (eager, each operation would dispatch alone).
+    both = jax.jit(lambda h, x: (spline.normalise(x, h), distrax_spline(h).forward_and_log_det(x)))
+    (z, log_det), (z_ref, ld_ref) = both(h, x)
     np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-10)
     np.testing.assert_allclose(log_det, jnp.sum(ld_ref, -1), rtol=0, atol=1e-10)
-    x_back, ld_back = spline.generate(z, h)
-    x_ref, ld_back_ref = reference.inverse_and_log_det(z)
+    back = jax.jit(lambda h, z: (spline.generate(z, h), distrax_spline(h).inverse_and_log_det(z)))
+    (x_back, ld_back), (x_ref, ld_back_ref) = back(h, z)
     np.testing.assert_allclose(x_back, x_ref, rtol=0, atol=1e-10)
     np.testing.assert_allclose(ld_back, jnp.sum(ld_back_ref, -1), rtol=0, atol=1e-10)
     if scale <= 0.5:
@@ -51,16 +51,17 @@ def test_spline_equals_distrax_inside_and_outside_the_interval(scale, x64):
 def test_zero_output_is_the_identity_and_the_spline_is_monotone(x64):
     spline = flows.RationalQuadraticSpline(BINS, BOUND)
     x = jnp.linspace(-5.0, 5.0, 1001)[:, None]
-    z, log_det = spline.normalise(x, jnp.zeros((1001, spline.num_params(1))))
+    normalise = jax.jit(spline.normalise)
+    z, log_det = normalise(x, jnp.zeros((1001, spline.num_params(1))))
     np.testing.assert_allclose(z, x, atol=1e-12)
     np.testing.assert_allclose(log_det, 0.0, atol=1e-12)
     h = jnp.broadcast_to(2.0 * jax.random.normal(jax.random.PRNGKey(1), (spline.num_params(1),), jnp.float64),
                          (1001, spline.num_params(1)))
-    curved, _ = spline.normalise(x, h)
+    curved, _ = normalise(x, h)
     assert bool(jnp.all(jnp.diff(curved[:, 0]) > 0)) and float(jnp.max(jnp.abs(curved - x))) > 0.05
     # The derivative is continuous at the interval's ends (slope 1 on both sides).
     ends = jnp.array([-BOUND + 1e-9, BOUND - 1e-9])
-    slope = jax.vmap(jax.grad(lambda v, hh: spline.normalise(v[None], hh)[0][0]))(ends, h[:2])
+    slope = jax.jit(jax.vmap(jax.grad(lambda v, hh: spline.normalise(v[None], hh)[0][0])))(ends, h[:2])
     np.testing.assert_allclose(slope, 1.0, atol=1e-4)
 
 

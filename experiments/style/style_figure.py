@@ -1,0 +1,106 @@
+"""The seven styles walking the same path side by side, and the judge's probabilities along a blend of two styles.
+
+    python experiments/style/style_figure.py --run ~/runs/style/demo-style --judge ~/runs/style/judge \
+        --out experiments/style/results
+
+Writes ``styles_side_by_side.png`` (one panel per requested style: the skeleton every 0.5 s of a straight walk,
+seen from the side, the walk's direction to the right), ``style_blend.png`` (the judge's probability of each style
+for samples asked for ``(1 - t) * a + t * b``, ``t`` from 0 to 1) and ``style_figure.json`` (every probability,
+with the command and the commit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from moglow_jax.data.dataset import STYLES
+from moglow_jax.data.features import place_poses
+from moglow_jax.evaluation.paths import SPEEDS
+from moglow_jax.evaluation.style_judge import StyleJudge
+from moglow_jax.runs import Run, load_params
+from moglow_jax.synthesis import paths as P
+from moglow_jax.synthesis.generate import generate_poses
+from moglow_jax.synthesis.styles import blend
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--judge", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--frames", type=int, default=160)
+    ap.add_argument("--samples", type=int, default=4, help="samples per request for the judge's probabilities")
+    ap.add_argument("--blend", nargs=2, default=["elderly", "youthful"], metavar=("A", "B"))
+    ap.add_argument("--blend-steps", type=int, default=6)
+    ap.add_argument("--temperature", type=float, default=1.0)
+    args = ap.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg, params, normaliser = load_params(args.run)
+    judge = StyleJudge.load(args.judge)
+    m = cfg.model
+    _, parents = Run(args.run).skeleton()
+    root, controls = P.make_path("straight", args.frames + m.tau, cfg.fps, SPEEDS["walk"], None, cfg.root_sigma_s,
+                                 cfg.heading_sigma_s)
+
+    def judged(request):
+        poses, _ = generate_poses(cfg, params, normaliser, controls, args.samples, args.temperature, 0, request)
+        probs = [judge.probabilities(p[m.tau :], controls[m.tau : len(p)])[0] for p in poses]
+        return poses, np.mean(probs, axis=0)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(STYLES), figsize=(2.6 * len(STYLES), 3.2), sharey=True)
+    side = {}
+    for ax, style in zip(axes, STYLES):
+        poses, probs = judged(style)
+        side[style] = probs.tolist()
+        world = place_poses(poses[0], root[: len(poses[0])])
+        for k, t in enumerate(range(m.tau + 10, len(world), cfg.fps // 2)):
+            w = world[t] - world[m.tau + 10, 0] * np.array([1, 0, 1])  # the walk starts at the panel's left
+            for j, p in enumerate(parents):
+                if p >= 0:
+                    ax.plot([w[j, 2], w[p, 2]], [w[j, 1], w[p, 1]], color=plt.cm.viridis(k / 8), lw=1.2)
+        ax.set_title(f"{style}\njudged {STYLES[int(np.argmax(probs))]} ({probs.max():.2f})", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("forward (m)")
+    axes[0].set_ylabel("height (m)")
+    fig.tight_layout()
+    fig.savefig(out / "styles_side_by_side.png", dpi=90)
+    plt.close(fig)
+
+    a, b = args.blend
+    rows = [(t, judged(vector)[1]) for t, vector in blend(a, b, args.blend_steps)]
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for i, style in enumerate(STYLES):
+        ax.plot([t for t, _ in rows], [p[i] for _, p in rows], "o-" if style in (a, b) else "-", label=style,
+                lw=2 if style in (a, b) else 1)
+    ax.set_xlabel(f"share of {b} in the request (the rest {a})")
+    ax.set_ylabel("judge's probability")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "style_blend.png", dpi=90)
+    plt.close(fig)
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    result = {"command": " ".join(["python", *sys.argv]), "commit": commit, "run": args.run, "judge": args.judge,
+              "samples": args.samples, "temperature": args.temperature, "side_by_side_probabilities": side,
+              "blend": {"from": a, "to": b, "rows": [{"share_of_b": t, "probabilities": p.tolist()} for t, p in rows]},
+              "styles": list(STYLES)}
+    (out / "style_figure.json").write_text(json.dumps(result, indent=1))
+    print(json.dumps({"side_by_side": {s: STYLES[int(np.argmax(p))] for s, p in side.items()},
+                      "blend": [[round(t, 2), STYLES[int(np.argmax(p))]] for t, p in rows]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
