@@ -154,26 +154,37 @@ class RationalQuadraticSpline:
             raise ValueError(f"RationalQuadraticSpline: h must have {self.num_params(v.shape[-1])} entries for "
                              f"{v.shape[-1]} channels ({3 * self.bins - 1} per channel), got shape {tuple(h.shape)}")
 
-    def normalise(self, x: Array, h: Array) -> tuple[Array, Array]:
-        self._check(x, h)
+    def _bin(self, v: Array, h: Array, along_y: bool):
+        """The bin of each value (found along the x knots, or the y knots for the inverse): its left knot
+        ``(x0, y0)``, width, height, slope ``s`` and end derivatives ``d0, d1``."""
+        self._check(v, h)
         xs, ys, ds = self.knots(h)
-        x0, x1, y0, y1, d0, d1 = _in_bin(x, xs, ys, ds)
+        if along_y:
+            y0, y1, x0, x1, d0, d1 = _in_bin(v, ys, xs, ds)
+        else:
+            x0, x1, y0, y1, d0, d1 = _in_bin(v, xs, ys, ds)
         width, height = x1 - x0, y1 - y0
-        s = height / width
+        return x0, y0, width, height, height / width, d0, d1
+
+    def _log_slope(self, xi, s, d0, d1):
+        """``log g'`` at the bin's relative position ``xi`` (Durkan et al., eq. 5)."""
+        t = xi * (1 - xi)
+        return (2 * jnp.log(s) + jnp.log(d1 * xi**2 + 2 * s * t + d0 * (1 - xi) ** 2)
+                - 2 * jnp.log(s + (d1 + d0 - 2 * s) * t))
+
+    def _outside_identity(self, v, inside_value, log_slope, sign):
+        inside = jnp.abs(v) < self.bound
+        return jnp.where(inside, inside_value, v), sign * jnp.sum(jnp.where(inside, log_slope, 0.0), axis=-1)
+
+    def normalise(self, x: Array, h: Array) -> tuple[Array, Array]:
+        x0, y0, width, height, s, d0, d1 = self._bin(x, h, along_y=False)
         xi = jnp.clip((x - x0) / width, 0.0, 1.0)
         t = xi * (1 - xi)
-        denominator = s + (d1 + d0 - 2 * s) * t
-        z = y0 + height * (s * xi**2 + d0 * t) / denominator
-        log_slope = 2 * jnp.log(s) + jnp.log(d1 * xi**2 + 2 * s * t + d0 * (1 - xi) ** 2) - 2 * jnp.log(denominator)
-        inside = jnp.abs(x) < self.bound
-        return jnp.where(inside, z, x), jnp.sum(jnp.where(inside, log_slope, 0.0), axis=-1)
+        z = y0 + height * (s * xi**2 + d0 * t) / (s + (d1 + d0 - 2 * s) * t)
+        return self._outside_identity(x, z, self._log_slope(xi, s, d0, d1), 1.0)
 
     def generate(self, z: Array, h: Array) -> tuple[Array, Array]:
-        self._check(z, h)
-        xs, ys, ds = self.knots(h)
-        y0, y1, x0, x1, d0, d1 = _in_bin(z, ys, xs, ds)
-        width, height = x1 - x0, y1 - y0
-        s = height / width
+        x0, y0, width, height, s, d0, d1 = self._bin(z, h, along_y=True)
         w = jnp.clip((z - y0) / height, 0.0, 1.0)
         slopes = d1 + d0 - 2 * s
         a, b, c = s - (d0 - slopes * w), d0 - slopes * w, -s * w
@@ -181,11 +192,7 @@ class RationalQuadraticSpline:
         root = jnp.sqrt(jnp.maximum(b**2 - 4 * a * c, 0.0))
         xi = jnp.where(b >= 0, 2 * c / jnp.where(b >= 0, -b - root, -1.0), (-b + root) / jnp.where(b >= 0, 1.0, 2 * a))
         xi = jnp.clip(xi, 0.0, 1.0)
-        t = xi * (1 - xi)
-        log_slope = (2 * jnp.log(s) + jnp.log(d1 * xi**2 + 2 * s * t + d0 * (1 - xi) ** 2)
-                     - 2 * jnp.log(s + slopes * t))
-        inside = jnp.abs(z) < self.bound
-        return jnp.where(inside, x0 + xi * width, z), -jnp.sum(jnp.where(inside, log_slope, 0.0), axis=-1)
+        return self._outside_identity(z, x0 + xi * width, self._log_slope(xi, s, d0, d1), -1.0)
 
 
 @dataclass(frozen=True)
