@@ -60,6 +60,13 @@ def test_bad_bases_are_named():
         mg.MoGlowConfig(base_df=3.0)
     with pytest.raises(ValueError, match="base must be 'normal' or 'student_t'"):
         mg.MoGlowConfig(base="laplace")
+    # On the command line the two settings arrive one by one and are checked together.
+    from moglow_jax.runs import build_config
+
+    cfg = build_config("tiny", ["base=student_t", "base_df=3", "transformer=spline"]).model
+    assert (cfg.base, cfg.base_df, cfg.transformer) == ("student_t", 3.0, "spline")
+    with pytest.raises(ValueError, match="base_df > 0"):
+        build_config("tiny", ["base=student_t"])
 
 
 def test_flow_with_a_student_t_base(x64):

@@ -165,6 +165,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     cfg = TrainConfig(model_type=kind, preset=preset, model=registry.preset(kind, preset), **TRAIN_PRESETS[preset])
     train_keys = {f.name for f in fields(TrainConfig)} - {"model", "model_type", "preset"}
     model_keys = {f.name for f in fields(cfg.model)}
+    model_changes = {}  # applied together: settings that depend on each other (base, base_df) are checked as a whole
     for k, v in pairs:
         if k == "model_type":
             continue
@@ -178,12 +179,14 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         if not k.startswith("model.") and key in train_keys:
             cfg = replace(cfg, **{key: _coerce_setting(k, v, getattr(cfg, key))})
         elif key in model_keys:
-            cfg = replace(cfg, model=replace(cfg.model, **{key: _coerce_setting(k, v, getattr(cfg.model, key))}))
+            model_changes[key] = _coerce_setting(k, v, getattr(cfg.model, key))
         else:
             raise ValueError(
                 f"unknown setting {k!r}. Training settings: {', '.join(sorted(train_keys))}. "
                 f"Model settings ({kind}): {', '.join(sorted(model_keys))}"
             )
+    if model_changes:
+        cfg = replace(cfg, model=replace(cfg.model, **model_changes))
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
         # The presets' pose_dim follows the features: the joints, and the contacts when they are modelled.
         cfg = replace(cfg, model=replace(cfg.model, pose_dim=JOINT_FEATURES + CONTACT_FEATURES * cfg.foot_contacts))
