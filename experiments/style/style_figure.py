@@ -59,21 +59,24 @@ def main(argv=None) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, len(STYLES), figsize=(2.6 * len(STYLES), 3.2), sharey=True)
+    fig, axes = plt.subplots(len(STYLES), 1, figsize=(11, 1.45 * len(STYLES)), sharex=True)
     side = {}
     for ax, style in zip(axes, STYLES):
         poses, probs = judged(style)
         side[style] = probs.tolist()
         world = place_poses(poses[0], root[: len(poses[0])])
-        for k, t in enumerate(range(m.tau + 10, len(world), cfg.fps // 2)):
+        times = list(range(m.tau + 10, len(world), int(cfg.fps) // 2))
+        for k, t in enumerate(times):
             w = world[t] - world[m.tau + 10, 0] * np.array([1, 0, 1])  # the walk starts at the panel's left
             for j, p in enumerate(parents):
                 if p >= 0:
-                    ax.plot([w[j, 2], w[p, 2]], [w[j, 1], w[p, 1]], color=plt.cm.viridis(k / 8), lw=1.2)
-        ax.set_title(f"{style}\njudged {STYLES[int(np.argmax(probs))]} ({probs.max():.2f})", fontsize=9)
+                    ax.plot([w[j, 2], w[p, 2]], [w[j, 1], w[p, 1]], color=plt.cm.viridis(k / len(times)), lw=1.2)
+        ax.set_ylabel(style, fontsize=9)
+        ax.text(1.0, 0.5, f" judged {STYLES[int(np.argmax(probs))]}\n ({probs.max():.2f})", transform=ax.transAxes,
+                fontsize=8, va="center")
         ax.set_aspect("equal")
-        ax.set_xlabel("forward (m)")
-    axes[0].set_ylabel("height (m)")
+        ax.set_yticks([])
+    axes[-1].set_xlabel("forward (m); the skeleton every 0.5 s, seen from the side")
     fig.tight_layout()
     fig.savefig(out / "styles_side_by_side.png", dpi=90)
     plt.close(fig)
