@@ -52,6 +52,9 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         m = cfg.model
         clips = [c for c in D.load_split(split, data_dir, cfg.features, max_clips=max_clips)
                  if c.style in D.STYLES and c.features.num_frames > m.tau + judge.cfg.window]
+        if not clips:
+            raise ValueError(f"evaluate --judge: no clips of the seven styles longer than {m.tau + judge.cfg.window} "
+                             f"frames in the {split} split (raise --max-clips)")
         joints = list(clips[0].features.skeleton.pose_joints)
         toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
         real = judge.judge_clips([(c.features.poses, c.features.controls, c.style) for c in clips])
