@@ -47,9 +47,15 @@ def test_a_style_run_saved_before_loads_and_computes_the_same():
         poses = jax.random.normal(jax.random.PRNGKey(0), (2, 20, m.pose_dim), jnp.float64)
         controls = jax.random.normal(jax.random.PRNGKey(1), (2, 20, m.control_dim), jnp.float64)
         g = jnp.asarray(np.eye(7)[[1, 6]], jnp.float64)
-        params = mg.init(m, jax.random.PRNGKey(2), poses, controls, g, dtype=jnp.float64)
-        x = mg.sample(m, params, jax.random.PRNGKey(3), controls, poses[:, : m.tau], 0.7, 20 - m.tau, g)
-        np.testing.assert_allclose(float(mg.nll(m, params, poses, controls, g)), FIXTURE["nll"], rtol=1e-10)
+
+        @jax.jit
+        def compute(poses, controls, g):
+            params = mg.init(m, jax.random.PRNGKey(2), poses, controls, g, dtype=jnp.float64)
+            x = mg.sample(m, params, jax.random.PRNGKey(3), controls, poses[:, : m.tau], 0.7, 20 - m.tau, g)
+            return mg.nll(m, params, poses, controls, g), x
+
+        nll, x = compute(poses, controls, g)
+        np.testing.assert_allclose(float(nll), FIXTURE["nll"], rtol=1e-10)
         np.testing.assert_allclose(float(jnp.sum(jnp.abs(x))), FIXTURE["sample_abs_sum"], rtol=1e-9)
         np.testing.assert_allclose(float(jnp.sum(x)), FIXTURE["sample_sum"], rtol=1e-9, atol=1e-9)
 
@@ -62,7 +68,7 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
     os.environ["MOGLOW_CACHE"] = str(feature_cache)
     try:
         judge = tmp_path / "judge"
-        assert cli.main(["judge", "--out", str(judge), "--data", str(data_dir), "--steps", "300", "--max-clips", "84",
+        assert cli.main(["judge", "--out", str(judge), "--data", str(data_dir), "--steps", "150", "--max-clips", "84",
                          "--quiet"]) == 0
         report = json.loads((judge / "report.json").read_text())
         # Seven styles: chance is 1/7; the judge must beat it by a clear margin on held-out clips.
@@ -75,7 +81,7 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         out = tmp_path / "eval"
         base = ["evaluate", "--runs", str(run), "--data", str(data_dir), "--split", "val", "--max-clips", "7",
                 "--samples", "1", "--no-foot-locking", "--out", str(out)]
-        assert cli.main(base) == 0
+        assert cli.main([*base[:-1], str(tmp_path / "no_judge"), "--max-clips", "2"]) == 0
         assert "style control not measured (give --judge" in capsys.readouterr().err
         assert cli.main(base + ["--judge", str(judge)]) == 0
         style = json.loads((out / "style" / "style.json").read_text())["rows"][0]

@@ -121,6 +121,10 @@ def _style_section(args) -> None:
 
 
 def cmd_evaluate(args) -> int:
+    if args.judge:  # before an evaluation that may take long, not after it
+        from .evaluation.style_judge import StyleJudge
+
+        StyleJudge.load(args.judge)
     if args.paths is not None or args.csv_paths:
         from .evaluation.paths import evaluate_paths
 

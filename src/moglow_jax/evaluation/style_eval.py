@@ -18,7 +18,6 @@ from ..data.features import place_poses
 from ..models import registry
 from ..runs.run_dir import load_params
 from ..synthesis import paths as P
-from ..synthesis.generate import generate_poses
 from .evaluate import _generate, motion_metrics
 from .paths import SPEEDS
 from .style_judge import StyleJudge
@@ -33,6 +32,28 @@ def is_style_conditioned(cfg) -> bool:
 
 def _accuracy(judged: dict, style: str) -> float:
     return judged["per_style_accuracy"].get(style, float("nan"))
+
+
+def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int):
+    """``rollout(normaliser, controls (F, 3)) -> local poses (7 * samples, F, J, 3)``: every style's samples along
+    one path in one batch, from the mean pose (style ``i``'s samples first at ``i * samples``), compiled once for
+    every path of the same length."""
+    import jax
+    import jax.numpy as jnp
+
+    m, spec = cfg.model, registry.spec(cfg.model_type)
+    g = jnp.asarray(np.repeat(np.eye(len(D.STYLES), dtype=np.float32), samples, axis=0))
+    compiled = jax.jit(lambda p, k, c, x0, n: spec.rollout(m, p, k, c, x0, temperature, n, g), static_argnums=4)
+
+    def rollout(normaliser, controls):
+        c = np.broadcast_to(normaliser.controls(controls).astype(np.float32), (len(g),) + controls.shape)
+        x0 = jnp.zeros((len(g), m.tau, m.pose_dim), jnp.float32)
+        n = len(controls) - m.tau - m.lookahead
+        x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), x0, n))
+        x = np.concatenate([np.zeros((len(g), m.tau, m.pose_dim), np.float32), x], axis=1)
+        return normaliser.joints_and_contacts(x.astype(np.float64))[0]
+
+    return rollout
 
 
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
@@ -66,13 +87,13 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         for c, (poses, _) in zip(clips, generated):
             worlds[c.style] += [place_poses(p, c.features.root[m.tau :]) for p in poses]
         along_paths = {}
+        rollout = _styles_rollout(cfg, params, samples, temperature, seed)
         for route in path_names:
             root, controls = P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, SPEEDS["walk"], None,
                                          cfg.root_sigma_s, cfg.heading_sigma_s)
-            judged = []
-            for style in D.STYLES:
-                poses, _ = generate_poses(cfg, params, normaliser, controls, samples, temperature, seed, style)
-                judged += [(p[m.tau :], controls[m.tau : len(p)], style) for p in poses]
+            poses = rollout(normaliser, controls)
+            judged = [(poses[i * samples + s][m.tau :], controls[m.tau : path_frames + m.tau], style)
+                      for i, style in enumerate(D.STYLES) for s in range(samples)]
             along_paths[route] = judge.judge_clips(judged)
         per_style = {}
         for style in D.STYLES:
