@@ -127,9 +127,17 @@ def all_checks(bij, params, x, ctx, z_latent):
     }
 
 
+#: Composites of layers that are each checked at both shapes: checked at the odd dim with two batch axes only, so
+#: that their (costly) checks compile once.
+ONE_SHAPE = {"chain", "glow_stack", "coupling_distrax"}
+
+
 @pytest.mark.parametrize("name", sorted(BIJECTORS))
 @given(draw=shapes)
 def test_bijector_properties(name, draw):
+    if name in ONE_SHAPE:
+        dim, batch, context_dim = SHAPES[1]
+        draw = {**draw, "dim": dim, "batch": batch, "context_dim": context_dim}
     with x64_context():
         bij, params, x, ctx = make_case(name, draw)
         # A latent-scale point for the generative direction (data-scale inputs would be far out in the tails).
