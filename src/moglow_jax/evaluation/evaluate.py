@@ -45,8 +45,7 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mism
     return D.spread(clips, max_clips)
 
 
-def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0,
-              styles=None) -> list[tuple]:
+def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[tuple]:
     """Per clip: local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip and their sampled contacts
     ``(S, F - tau, 4)`` (``None`` for a model without them).
 
@@ -54,7 +53,7 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
     for the whole evaluation): controls after a clip's end repeat its last control, and, the rollout being
     causal, frames after the end never influence the frames kept. Their latents come from one key per seed.
     The fixed-length model samples each clip on its own (its windows see the whole clip's controls).
-    A style-conditioned model is asked for each clip's own style (``styles``: a ``(7,)`` vector per clip instead)."""
+    A style-conditioned model is asked for each clip's own style."""
     m, spec = cfg.model, registry.spec(cfg.model_type)
     xs = [normaliser.poses(c.features.pose_vectors()).astype(np.float32) for c in clips]
     cs = [normaliser.controls(c.features.controls).astype(np.float32) for c in clips]
@@ -70,9 +69,8 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         n = longest - m.tau
         g = None
         if getattr(m, "global_dim", 0):
-            vectors = styles if styles is not None else [style_vector(c.style if c.style in D.STYLES else None)
-                                                         for c in clips]
-            g = jnp.asarray(np.repeat(np.stack(vectors), samples, axis=0).astype(np.float32))
+            vectors = [style_vector(c.style if c.style in D.STYLES else None) for c in clips]
+            g = jnp.asarray(np.repeat(np.stack(vectors), samples, axis=0))
         rolled = jax.jit(lambda p, k, g: spec.rollout(m, p, k, controls, x0, temperature, n, g))(params,
                                                                                                jax.random.PRNGKey(seed), g)
         rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
