@@ -31,6 +31,7 @@ import optax
 
 from ..data import dataset as D
 from ..data.features import DEFAULT_FEATURES, FeatureSettings, mirror
+from ..runs.run_dir import write_json
 
 #: The content head's classes: the capture's turns (left and right) are one class.
 CONTENT_CLASSES = ("walk", "turn", "run")
@@ -109,7 +110,7 @@ class StyleJudge:
     def save(self, folder) -> None:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        _atomic_json(folder / "config.json", {"config": asdict(self.cfg), "mean": self.mean.tolist(),
+        write_json(folder / "config.json", {"config": asdict(self.cfg), "mean": self.mean.tolist(),
                                               "std": self.std.tolist(), "joints": self.joints,
                                               "styles": list(D.STYLES), "contents": list(CONTENT_CLASSES)})
         tmp = folder / f"params.{os.getpid()}.tmp.npz"
@@ -158,12 +159,6 @@ def _unflatten(flat: dict) -> dict:
             node = node.setdefault(p, {})
         node[leaf] = jnp.asarray(value)
     return out
-
-
-def _atomic_json(path: Path, value) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(value, indent=1))
-    tmp.replace(path)
 
 
 def labelled_clips(split: str, data_dir=None, settings: FeatureSettings = DEFAULT_FEATURES, max_clips: int = 0,
@@ -240,7 +235,7 @@ def train_judge(out_dir, data_dir=None, cfg: JudgeConfig = JudgeConfig(), max_cl
               "test": judge.judge_clips([(p, c, s) for p, c, s, _ in test]) if test else None,
               "test_content_accuracy": _content_accuracy(judge, test) if test else None,
               "styles": list(D.STYLES), "chance": 1 / len(D.STYLES)}
-    _atomic_json(folder / "report.json", report)
+    write_json(folder / "report.json", report)
     return report
 
 

@@ -37,7 +37,8 @@ class RunError(RuntimeError):
     """A run directory that cannot be used as asked (the message names the file)."""
 
 
-def _write_json(path: Path, value) -> None:
+def write_json(path: Path, value) -> None:
+    """``value`` as JSON at ``path``, atomically (a temporary file renamed over it)."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(value, indent=1))
     tmp.replace(path)
@@ -82,7 +83,7 @@ class Run:
         """Write the configuration, normaliser, skeleton and (if not already there) the rig."""
         self.path.mkdir(parents=True, exist_ok=True)
         cfg.save(self.path / CONFIG_FILE)
-        _write_json(self.path / NORMALISER_FILE, normaliser.to_dict())
+        write_json(self.path / NORMALISER_FILE, normaliser.to_dict())
         self.save_skeleton(joints, parents)
         if rig is not None and not (self.path / RIG_FILE).exists():
             rig.save(self.path)
@@ -101,7 +102,7 @@ class Run:
         joints, parents = [str(j) for j in joints], [int(p) for p in parents]
         if len(joints) != len(parents):
             raise RunError(f"skeleton: {len(joints)} joint names but {len(parents)} parents")
-        _write_json(self.path / SKELETON_FILE, {"joints": joints, "parents": parents})
+        write_json(self.path / SKELETON_FILE, {"joints": joints, "parents": parents})
 
     def skeleton(self) -> tuple[list[str], list[int]]:
         """``(joint names, parent indices)`` of the pose, in pose-vector order (-1: no parent)."""
