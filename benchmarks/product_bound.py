@@ -50,7 +50,7 @@ def products(cfg, batch: int, frames: int):
     key = jax.random.PRNGKey(0)
     r = lambda *s: jax.random.normal(key, s, jnp.float32)
     mm = lambda x, w: x @ w
-    w_t = lambda x, dy: x.T @ dy  # weight gradient on flattened (rows, .) operands, as recurrent._flat_weight_gradient
+    w_t = lambda x, dy: x.T @ dy  # the weight gradient on flattened (rows, .) operands, as layers.flat_weight_gradient
 
     def loop_forward(w, h0):
         return lax.scan(lambda hh, _: (jnp.tanh(hh @ w)[:, :h], None), h0, None, length=t)[0]

@@ -244,13 +244,14 @@ def conditioner_timers(cfg, jax_params, model, batch: int, frames: int, only: st
     """One flow step's conditioner alone, forward and backward: the layer-0 input projection of
     ``concat(z_a, cond)`` and the LSTM layers over ``frames`` frames, loss ``sum(h)``; gradients for the weights and
     ``z_a`` (not the conditioning, in JAX, as in training; PyTorch's LSTM forms its whole input's gradient). JAX:
-    the trainer's code path (``recurrent.project``/``project_data`` and the fused LSTM layers), time-major."""
+    the trainer's code path (``layers.project``/``project_data`` and the fused LSTM layers), time-major."""
     import jax
     import jax.numpy as jnp
     import numpy as np
     import torch
 
-    from moglow_jax.flows import recurrent
+    from moglow_jax.flows.sequence_conditioners import layers
+    from moglow_jax.flows.sequence_conditioners.lstm import run_layers
 
     net = _index(by_layer(jax_params)["net"], 0)
     x = jax.random.normal(jax.random.PRNGKey(7), (frames, batch, cfg.split + cfg.cond_dim))
@@ -258,8 +259,8 @@ def conditioner_timers(cfg, jax_params, model, batch: int, frames: int, only: st
 
     def loss(net, z_a):
         w = net[0]["w_ih"]
-        gates = recurrent.project(z_a, w[: cfg.split]) + recurrent.project_data(cond, w[cfg.split :]) + net[0]["b_ih"]
-        return recurrent.run_sequence("lstm", net, gates, time_major=True).sum()
+        gates = layers.project(z_a, w[: cfg.split]) + layers.project_data(cond, w[cfg.split :]) + net[0]["b_ih"]
+        return run_layers(net, gates).sum()
 
     grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
     lstm = model.steps[0].lstm

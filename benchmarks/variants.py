@@ -1,7 +1,8 @@
 """Each speed variant against the plain path it replaces, paired in one process (alternating calls, ABBA...):
 
 * ``fused_backward``: the LSTM's hand-written backward pass against autodiff, on the training gradient;
-* the generation plan (``moglow_generation``) against the flow's own ``forward_step``, on a compiled rollout.
+* the generation plan (``moglow.generation_plan``: the flow's parameters laid out by ``flows.sequence.prepare``)
+  against the flow's ``forward_step`` on the stacked parameters, on a compiled rollout.
 
     python benchmarks/variants.py --preset small --batch 32 --pairs 16 --out benchmarks/results/variants_small.json
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from moglow_jax.flows import multiscale
-from moglow_jax.flows.sequence_conditioners import WindowConv
+from moglow_jax.flows.window_conv import WindowConv
 from moglow_jax.models import fixed_glow as fg
 
 from .conftest import x64_context
@@ -76,7 +76,7 @@ def test_receptive_field_of_the_coupling_network_is_three_frames():
     net = WindowConv(8)
     p = perturb(net.init(jax.random.PRNGKey(0), 3, 1, 6, jnp.float32), jax.random.PRNGKey(1))
     x = jax.random.normal(jax.random.PRNGKey(2), (1, 10, 4))
-    jac = jax.jacfwd(lambda v: net.run_sequence(p, v[..., :3], v[..., 3:])[0, 5])(x)  # output at frame 5
+    jac = jax.jacfwd(lambda v: net.apply(p, v[..., :3], v[..., 3:])[0, 5])(x)  # output at frame 5
     touched = np.nonzero(np.abs(np.asarray(jac)).sum(axis=(0, 1, 3)))[0]
     np.testing.assert_array_equal(touched, [4, 5, 6])
 

@@ -12,7 +12,6 @@ import pytest
 
 from moglow_jax.flows import LULinear
 from moglow_jax.models import moglow as mg
-from moglow_jax.models import moglow_generation
 
 from .helpers import perturb
 
@@ -78,28 +77,6 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     full = jnp.concatenate([poses[:, : cfg.tau], decoded, poses[:, : cfg.lookahead]], axis=1)  # lookahead padding
     z = mg.encode(cfg, params, full, controls, g)
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
-
-
-@pytest.mark.parametrize("name", ["lstm", "gru", "ff", "tcn"])
-def test_generation_layouts_agree(name, monkeypatch):
-    """Small batches project cond_t and h_{t-1} @ w_hh for all K steps before the flow-step loop, large ones
-    inside it:
-    both decode the same latents to the same motion (float64, 1e-10)."""
-    from .conftest import x64_context
-
-    with x64_context():
-        cfg = VARIANTS[name]
-        params, poses, controls, g = make(cfg, frames=15)
-        params = _f64(params)
-        poses, controls = poses.astype(jnp.float64), controls.astype(jnp.float64)
-        latents = jax.random.normal(jax.random.PRNGKey(8), (2, 15 - cfg.tau, cfg.pose_dim), jnp.float64)
-        decode = lambda: mg.sample_from_latents(cfg, params, latents, controls, poses[:, : cfg.tau], g)
-        hoisted = decode()
-        monkeypatch.setattr(moglow_generation, "HOIST_MAX_BATCH", 0)
-        in_loop = decode()
-        np.testing.assert_allclose(hoisted, in_loop, rtol=1e-10, atol=1e-10)
-        full = jnp.concatenate([poses[:, : cfg.tau], in_loop], axis=1)
-        np.testing.assert_allclose(mg.encode(cfg, params, full, controls, g), latents, rtol=1e-8, atol=1e-8)
 
 
 def test_sampling_keys_and_temperature():
@@ -227,11 +204,12 @@ def _f64(tree):
     return jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
 
 
-@pytest.mark.parametrize("name, batch", [("lstm_one_bias", 2), ("lstm", 11), ("gru", 2), ("gtcn", 2),
-                                         ("lookahead_global", 11), ("spline_student_t", 2)])
+@pytest.mark.parametrize("name, batch", [("lstm_one_bias", 2), ("lstm", 11), ("gru", 2), ("ff", 2), ("tcn", 11),
+                                         ("gtcn", 2), ("lookahead_global", 11), ("spline_student_t", 2)])
 def test_generation_plan_equals_the_plain_flow(name, batch, x64):
-    """The generation plan (a speed layout) and the plain path through each flow step's layers decode the same
-    latent to the same pose and state (float64, 1e-10), for small (hoisted products) and large batches."""
+    """The generation plan (the flow's parameters prepared for its one-frame passes) and the flow's forward_step on
+    the stacked parameters decode the same latent to the same pose and state (float64, 1e-10), for every
+    conditioner."""
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg, batch=batch)
     params, poses, controls = _f64(params), poses.astype(jnp.float64), controls.astype(jnp.float64)

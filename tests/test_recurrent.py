@@ -1,4 +1,4 @@
-"""The recurrent conditioner: the fast LSTM cell and the hand-written LSTM backward pass against references."""
+"""The recurrent conditioners: the fast LSTM cell and the hand-written LSTM backward pass against references."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from moglow_jax.flows import recurrent
+from moglow_jax.flows.sequence_conditioners import GRU, LSTM, layers, lstm
 from moglow_jax.models import moglow as mg
 
 from .conftest import x64_context
@@ -32,10 +32,11 @@ def tree_max_abs_diff(a, b) -> float:
 def test_lstm_cell_equals_textbook_cell():
     with x64_context():
         k = jax.random.split(jax.random.PRNGKey(0), 4)
-        (p,) = recurrent.init_network(k[0], "lstm", 5, 6, 1, True, jnp.float64)
+        (p,) = LSTM(6, 1).init(k[0], 5, 0, 1, jnp.float64)["net"]
         gx = 3.0 * jax.random.normal(k[1], (4, 24), jnp.float64)  # large pre-activations: saturated gates too
         h, c = (jax.random.normal(kk, (4, 6), jnp.float64) for kk in k[2:])
-        for got, want in zip(recurrent.cell("lstm", p, gx, h, c), textbook_lstm_cell(p, gx, h, c)):
+        cell = lstm.lstm_cell(gx + h @ p["w_hh"] + p["b_hh"], c)[:2]
+        for got, want in zip(cell, textbook_lstm_cell(p, gx, h, c)):
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
 
 
@@ -45,13 +46,13 @@ def test_fused_lstm_backward_equals_autodiff(layers, two_biases):
     equal plain autodiff through the scanned cells, in float64 (1e-12 relative)."""
     with x64_context():
         k = jax.random.split(jax.random.PRNGKey(1), 3)
-        net = recurrent.init_network(k[0], "lstm", 9, 8, layers, two_biases, jnp.float64)
-        gx = 2.0 * jax.random.normal(k[1], (3, 11, 32), jnp.float64)
-        target = jax.random.normal(k[2], (3, 11, 8), jnp.float64)
+        net = LSTM(8, layers, two_biases).init(k[0], 9, 0, 1, jnp.float64)["net"]
+        gx = 2.0 * jax.random.normal(k[1], (11, 3, 32), jnp.float64)  # time-major
+        target = jax.random.normal(k[2], (11, 3, 8), jnp.float64)
 
         @functools.partial(jax.jit, static_argnums=2)
         def loss_and_grads(net, gx, fused):
-            f = lambda n, g: jnp.sum(jnp.sin(3.0 * recurrent.run_sequence("lstm", n, g, fused)) * target)
+            f = lambda n, g: jnp.sum(jnp.sin(3.0 * lstm.run_layers(n, g, fused)) * target)
             return jax.value_and_grad(f, argnums=(0, 1))(net, gx)
 
         (l_fused, g_fused), (l_auto, g_auto) = loss_and_grads(net, gx, True), loss_and_grads(net, gx, False)
@@ -60,19 +61,21 @@ def test_fused_lstm_backward_equals_autodiff(layers, two_biases):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
 
 
-@pytest.mark.parametrize("kind", ["lstm"])
-def test_time_major_layout_is_the_transposed_same_function(kind):
-    """``run_sequence(..., time_major=True)`` on ``(T, batch, .)`` input gives the batch-major outputs transposed,
+@pytest.mark.parametrize("conditioner", [LSTM(6, 2), GRU(6, 2)], ids=["lstm", "gru"])
+def test_time_major_layout_is_the_transposed_same_function(conditioner):
+    """``run_sequence`` with ``time_major=True`` on ``(T, batch, .)`` input gives the batch-major outputs transposed,
     for values and input gradients (the MoGlow training path uses the time-major layout)."""
     with x64_context():
         k = jax.random.split(jax.random.PRNGKey(4), 3)
-        net = recurrent.init_network(k[0], kind, 5, 6, 2, True, jnp.float64)
-        gx = jax.random.normal(k[1], (3, 9, recurrent.GATES[kind] * 6), jnp.float64)
-        target = jax.random.normal(k[2], (3, 9, 6), jnp.float64)
-        batch_major = lambda g: jnp.sum(jnp.tanh(recurrent.run_sequence(kind, net, g)) * target)
-        time_major = lambda g: jnp.sum(jnp.tanh(jnp.swapaxes(
-            recurrent.run_sequence(kind, net, jnp.swapaxes(g, 0, 1), time_major=True), 0, 1)) * target)
-        (va, ga), (vb, gb) = jax.value_and_grad(batch_major)(gx), jax.value_and_grad(time_major)(gx)
+        params = conditioner.init(k[0], 5, 0, 4, jnp.float64)
+        params["out"] = {"w": jax.random.normal(k[0], (6, 4), jnp.float64), "b": params["out"]["b"]}
+        time_major = replace(conditioner, time_major=True)
+        x = jax.random.normal(k[1], (3, 9, 5), jnp.float64)
+        target = jax.random.normal(k[2], (3, 9, 4), jnp.float64)
+        batch_major = lambda x: jnp.sum(jnp.tanh(conditioner.run_sequence(params, x)) * target)
+        swapped = lambda x: jnp.sum(jnp.tanh(jnp.swapaxes(
+            time_major.run_sequence(params, jnp.swapaxes(x, 0, 1)), 0, 1)) * target)
+        (va, ga), (vb, gb) = jax.value_and_grad(batch_major)(x), jax.value_and_grad(swapped)(x)
         np.testing.assert_allclose(va, vb, rtol=1e-13)
         np.testing.assert_allclose(ga, gb, rtol=1e-12, atol=1e-14)
         assert float(jnp.max(jnp.abs(ga))) > 1e-3
@@ -88,12 +91,12 @@ def test_projection_gradients_equal_autodiff(lead):
         w = jax.random.normal(k[1], (6, 10), jnp.float64)
         target = jax.random.normal(k[2], lead + (10,), jnp.float64)
         loss = lambda f: jax.value_and_grad(lambda x, w: jnp.sum(jnp.sin(f(x, w)) * target), argnums=(0, 1))(x, w)
-        (v, (dx, dw)), (v_ref, (dx_ref, dw_ref)) = loss(recurrent.project), loss(jnp.matmul)
+        (v, (dx, dw)), (v_ref, (dx_ref, dw_ref)) = loss(layers.project), loss(jnp.matmul)
         np.testing.assert_allclose(v, v_ref, rtol=1e-14)
         np.testing.assert_allclose(dx, dx_ref, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(dw, dw_ref, rtol=1e-12, atol=1e-14)
         assert float(jnp.max(jnp.abs(dx_ref))) > 1e-2 and float(jnp.max(jnp.abs(dw_ref))) > 1e-2
-        (v, (dx, dw)), (v_ref, (dx_ref, dw_ref)) = (loss(recurrent.project_data),
+        (v, (dx, dw)), (v_ref, (dx_ref, dw_ref)) = (loss(layers.project_data),
                                                     loss(lambda x, w: jax.lax.stop_gradient(x) @ w))
         np.testing.assert_allclose(v, v_ref, rtol=1e-14)
         np.testing.assert_allclose(dw, dw_ref, rtol=1e-12, atol=1e-14)

@@ -111,3 +111,20 @@ def test_feature_settings_and_the_pose_dim_that_follows_them():
     assert build_config("cpu", ["pose_dim=61", "foot_contacts=false"]).model.pose_dim == 61
     with pytest.raises(ValueError, match="root_sigma_s=S, the Gaussian's standard deviation in seconds"):
         build_config("cpu", ["root_smoothing_s=0.4"])
+
+
+def test_held_out_styles_are_checked_and_left_out_of_the_files(tmp_path):
+    from pathlib import Path
+
+    from moglow_jax.training.data import without_styles
+
+    cfg = build_config("tiny", ["held_out_styles=elderly, youthful"])
+    assert cfg.held_out == ("elderly", "youthful")
+    with pytest.raises(ValueError, match="unknown style 'old'"):
+        build_config("tiny", ["held_out_styles=old"])
+    with pytest.raises(ValueError, match="at least one style"):
+        build_config("tiny", ["held_out_styles=" + ",".join(D.STYLES)])
+    files = [Path(f"ds2/dataset-2_walk_{s}_00{i}.bvh.gz") for i, s in enumerate(("elderly", "normal", "youthful"))]
+    files.append(Path("ds2/notes.bvh"))  # another naming: kept
+    assert [f.name for f in without_styles(files, cfg.held_out)] == ["dataset-2_walk_normal_001.bvh.gz", "notes.bvh"]
+    assert TrainConfig.from_dict(cfg.to_dict()).held_out == cfg.held_out

@@ -11,7 +11,7 @@ import pytest
 
 from moglow_jax import flows
 from moglow_jax.flows import sequence
-from moglow_jax.flows.sequence_conditioners import WindowConv
+from moglow_jax.flows.window_conv import WindowConv
 from moglow_jax.models import moglow as mg
 
 from .conftest import x64_context
@@ -29,7 +29,7 @@ CONDITIONERS = {
 
 
 def build(name: str, time_major: bool = False) -> flows.Stack:
-    kw = {} if name == "mlp" else {"time_major": time_major}
+    kw = {"time_major": time_major} if name in ("lstm", "gru", "tcn", "gtcn") else {}  # ff and mlp: any layout
     coupling = flows.AffineCoupling(D, CONDITIONERS[name](**kw), C)
     return flows.glow(D, K, coupling=coupling)
 
@@ -52,9 +52,15 @@ def test_one_frame_passes_equal_the_whole_sequence(name):
     assert z.shape == x.shape and log_det.shape == (B, T)
     inverse_step = jax.jit(lambda s, x_t, c_t: sequence.inverse_step(flow, params, s, x_t, c_t))
     forward_step = jax.jit(lambda s, z_t, c_t: sequence.forward_step(flow, params, s, z_t, c_t))
+    prepared = jax.jit(lambda p, s, z_t, c_t: sequence.forward_step(flow, sequence.prepare(flow, p), s, z_t, c_t))
     state = sequence.init_state(flow, params, (B,), x.dtype)
     for t in range(T):
         z_t, ld_t, after = inverse_step(state, x[:, t], c[:, t])
+        # The parameters laid out for generation give the same step (its own arrays per copy, LU inverses, split
+        # weights).
+        for a, b in zip(jax.tree_util.tree_leaves(prepared(params, state, z_t, c[:, t])),
+                        jax.tree_util.tree_leaves(forward_step(state, z_t, c[:, t]))):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(z_t, z[:, t], rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(ld_t, log_det[:, t], rtol=1e-4, atol=1e-5)
         x_t, ld_back, after_back = forward_step(state, z_t, c[:, t])  # inverts the step, same next state
@@ -96,8 +102,11 @@ def test_a_whole_window_conditioner_has_no_one_frame_pass():
     x, c = data()
     params = coupling.init(jax.random.PRNGKey(0), x, c)
     assert coupling.inverse(params, x, c)[0].shape == x.shape
-    with pytest.raises(ValueError, match="no one-frame pass"):
-        coupling.init_state(params, (B,), x.dtype)
+    with pytest.raises(ValueError, match="WindowConv reads whole windows"):
+        coupling.inverse_step(params, coupling.init_state(params, (B,), x.dtype), x[:, 0], c[:, 0])
+    with pytest.raises(ValueError, match="only the one-frame passes"):
+        flows.Stack(coupling, 1).inverse(flows.Stack(coupling, 1).prepare(
+            jax.tree_util.tree_map(lambda a: a[None], params)), x, c)
 
 
 def test_moglow_runs_a_flow_with_another_conditioner_and_names_a_wrong_layout():
@@ -114,3 +123,63 @@ def test_moglow_runs_a_flow_with_another_conditioner_and_names_a_wrong_layout():
     batch_major = mg.flow(cfg, coupling=flows.AffineCoupling(D, flows.GRU(6, 1), cfg.cond_dim))
     with pytest.raises(ValueError, match="time_major=True"):
         mg.nll(cfg, params, poses, controls, flow=batch_major)
+
+
+class RunningMean:
+    """A conditioner written from the contract alone (no prepare, no precompute): the output layer on the running
+    mean of ``concat(inputs, context)``; its state is ``(sum, count)``."""
+
+    time_major = True
+
+    def init(self, key, in_dim, context_dim, out_dim, dtype=jnp.float32):
+        return {"w": 0.1 * jax.random.normal(key, (in_dim + context_dim, out_dim), dtype)}
+
+    def run_sequence(self, params, inputs, context=None):
+        u = jnp.concatenate([inputs, context], -1)
+        steps = jnp.arange(1, u.shape[0] + 1, dtype=u.dtype).reshape((-1,) + (1,) * (u.ndim - 1))
+        return (jnp.cumsum(u, axis=0) / steps) @ params["w"]
+
+    def zero_state(self, batch_shape, dtype=jnp.float32):
+        return jnp.zeros(batch_shape + (D // 2 + mg.MoGlowConfig(pose_dim=D, control_dim=C, tau=2).cond_dim,), dtype), 0.0
+
+    def step(self, params, state, inputs, context=None):
+        total, count = state
+        total, count = total + jnp.concatenate([inputs, context], -1), count + 1.0
+        return (total / count) @ params["w"], (total, count)
+
+
+def test_a_conditioner_from_the_contract_alone_trains_and_samples_through_the_generation_plan():
+    """One new class is a conditioner: MoGlow's likelihood streams it, and the generation plan (which has nothing of
+    its own to lay out) samples what the plain path samples."""
+    cfg = mg.MoGlowConfig(pose_dim=D, control_dim=C, tau=2, flow_steps=K, hidden=6, dropout=0.0)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(6))
+    poses, controls = jax.random.normal(k1, (B, 9, D)), jax.random.normal(k2, (B, 9, C))
+    flow = mg.flow(cfg, coupling=flows.AffineCoupling(D, RunningMean(), cfg.cond_dim))
+    params = mg.init(cfg, jax.random.PRNGKey(7), poses, controls, flow=flow)
+    scanned = mg.frame_log_likelihood(cfg, params, poses, controls, flow=flow)
+    state = mg.initial_state(cfg, poses[:, :2], controls[:, :2], flow=flow)
+    for t in range(2, 9):
+        lp, _, state = mg.log_prob_step(cfg, params, state, poses[:, t], controls[:, t], flow=flow)
+        np.testing.assert_allclose(lp, scanned[:, t - 2], rtol=1e-4, atol=1e-4)
+    latents = jax.random.normal(jax.random.PRNGKey(8), (B, 7, D))
+    motion = mg.sample_from_latents(cfg, params, latents, controls, poses[:, :2], flow=flow)
+    state = mg.initial_state(cfg, poses[:, :2], controls[:, :2], flow=flow)
+    for t in range(7):
+        pose, state = mg.generate_from_latent(cfg, params, state, controls[:, 2 + t], latents[:, t], False, flow=flow)
+        np.testing.assert_allclose(pose, motion[:, t], rtol=1e-4, atol=1e-4)
+
+
+def test_named_errors_of_prepared_parameters_and_conditioner_names():
+    from moglow_jax.flows import sequence_conditioners
+
+    with pytest.raises(ValueError, match="unknown sequence conditioner 'rnn'"):
+        sequence_conditioners.network("rnn", 8)
+    flow = build("gru")
+    x, c = data()
+    params = params_for(flow, x, c)
+    prepared = flows.Stack(flow.step, K + 1).prepare(jax.tree_util.tree_map(lambda a: jnp.concatenate([a, a[:1]]),
+                                                                            params))
+    with pytest.raises(ValueError, match="prepared for 3 steps, the stack has num_steps=2"):
+        flow.forward_step(prepared, flow.init_state(None, (B,), x.dtype), x[:, 0], c[:, 0])
+    with pytest.raises(ValueError, match="only the one-frame passes"):
+        flow.inverse(flow.prepare(params), x, c)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from moglow_jax.flows import FROZEN_KEYS
-from moglow_jax.flows import temporal_conv as tc
+from moglow_jax.flows.sequence_conditioners import GatedTemporalConv, TemporalConv
+from moglow_jax.flows.sequence_conditioners import temporal_conv as tc
 from moglow_jax.models import moglow as mg
 
 from .conftest import x64_context
@@ -40,7 +41,7 @@ def test_parallel_training_pass_equals_streaming_in_float64(cfg):
         params, poses, controls = make64(cfg)
         scanned = mg.frame_log_likelihood(cfg, params, poses, controls)
         state = mg.initial_state(cfg, poses[:, : cfg.tau], controls[:, : cfg.tau])
-        assert state.conditioner["coupling"][0].shape == (cfg.flow_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
+        assert state.conditioner["coupling"].shape == (cfg.flow_steps, tc.buffer_frames(cfg.num_layers), 2, cfg.hidden)
         streamed = []
         for t in range(cfg.tau, FRAMES):
             lp, _, state = mg.log_prob_step(cfg, params, state, poses[:, t], controls[:, t])
@@ -72,12 +73,14 @@ def test_receptive_field(layers, gated):
     """Output t depends on inputs t - 2^L + 1 .. t and on nothing earlier or later."""
     with x64_context():
         hidden, frames = 4, 12
-        net = tc.init(jax.random.PRNGKey(layers), 3, hidden, layers, jnp.float64, gated=gated)
-        g = jax.random.normal(jax.random.PRNGKey(9), (frames, 1, hidden), jnp.float64)
-        if not gated:  # every ReLU active (positive inputs, large biases): a zero derivative means no path
-            net = [net[0]] + [{**p, "b_ih": p["b_ih"] + 10.0} for p in net[1:]]
+        conv = (GatedTemporalConv if gated else TemporalConv)(hidden, layers, time_major=True)
+        params = conv.init(jax.random.PRNGKey(layers), 3, 0, 2, jnp.float64)
+        params["out"] = {"w": jnp.ones_like(params["out"]["w"]), "b": params["out"]["b"]}  # every unit reaches the output
+        g = jax.random.normal(jax.random.PRNGKey(9), (frames, 1, 3), jnp.float64)
+        if not gated:  # every ReLU active (positive inputs and weights, large biases): a zero derivative means no path
+            params["net"] = [{k: jnp.abs(v) + 0.1 for k, v in p.items()} for p in params["net"]]
             g = 0.5 + jnp.abs(g)
-        jac = jax.jacfwd(lambda g: tc.run_sequence(net, g, time_major=True)[:, 0].sum(-1))(g)[..., 0, :]
+        jac = jax.jacfwd(lambda g: conv.run_sequence(params, g)[:, 0].sum(-1))(g)[..., 0, :]
         seen = np.abs(np.asarray(jac)).sum(-1) > 0  # seen[t, s]: output t depends on input s
         rf = tc.receptive_field(layers)
         want = np.array([[t - rf < s <= t for s in range(frames)] for t in range(frames)])

@@ -3,6 +3,7 @@
 #
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe on MoGlow's features, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
+#   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
 # The rows use ROW_PRESET (default demo: K 4, H 64, about 3x cheaper than cpu, so that a row fits beside the main
 # run on a 2-core machine); every row differs from the first (`base`: MoGlow's control and the contacts) in one
@@ -24,12 +25,22 @@ case "${1:-rows}" in
   main) train cpu main --set steps="${STEPS:-15000}" ;;
   rows)
     P="${ROW_PRESET:-demo}"
-    train "$P" "$P-base" --set steps=1500
-    train "$P" "$P-dropout" --set steps=1500 --set dropout=0.7
-    train "$P" "$P-lstm" --set steps=1500 --set network=lstm --set num_layers=2
-    train "$P" "$P-no_contacts" --set steps=1500 --set foot_contacts=false
-    train "$P" "$P-previous_control" --set steps=1500 --set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125
-    train "$P" "$P-lookahead" --set steps=1500 --set lookahead=5
+    shift
+    declare -A ROW=(
+      [base]=""
+      [dropout]="--set dropout=0.7"
+      [lstm]="--set network=lstm --set num_layers=2"
+      [no_contacts]="--set foot_contacts=false"
+      [previous_control]="--set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125"
+      [lookahead]="--set lookahead=5"
+      [smoother_control]="--set root_sigma_s=0.5 --set heading_sigma_s=0.5"
+    )
+    names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base dropout lstm no_contacts previous_control lookahead smoother_control)
+    for name in "${names[@]}"; do
+      [ -n "${ROW[$name]+x}" ] || { echo "unknown row '$name' (rows: ${!ROW[*]})" >&2; exit 2; }
+      # shellcheck disable=SC2086  # the row's settings are words
+      train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
+    done
     ;;
   *) echo "usage: $0 main|rows" >&2; exit 2 ;;
 esac

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -81,6 +82,7 @@ class Chain:
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("Chain.inverse", x, self.dim)
+        sequence.check_not_prepared("Chain.inverse", params)
         total = jnp.zeros(x.shape[:-1], x.dtype)
         for b, p in zip(self.bijectors, self._entries("inverse", params)):
             x, ld = b.inverse(p, x, context)
@@ -89,6 +91,7 @@ class Chain:
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("Chain.forward", z, self.dim)
+        sequence.check_not_prepared("Chain.forward", params)
         total = jnp.zeros(z.shape[:-1], z.dtype)
         for b, p in zip(reversed(self.bijectors), reversed(self._entries("forward", params))):
             z, ld = b.forward(p, z, context)
@@ -100,21 +103,34 @@ class Chain:
         members = zip(self.bijectors, entries)
         return self._pack([sequence.init_state(b, p, batch_shape, dtype) for b, p in members])
 
-    def _step(self, where: str, one_frame, params: Params, state, x: Array, context, reverse: bool):
+    def prepare(self, params: Params) -> sequence.Prepared:
+        """Every member's parameters laid out for the one-frame passes (:func:`sequence.prepare`)."""
+        entries = self._entries("prepare", params)
+        return sequence.Prepared(self._pack([sequence.prepare(b, p) for b, p in zip(self.bijectors, entries)]))
+
+    def precompute(self, prepared: sequence.Prepared, state, context: Array | None = None):
+        """Every member's :func:`sequence.precompute` (None for a member without one)."""
+        entries = zip(self.bijectors, self._entries("precompute", prepared.layout),
+                      self._entries("precompute", state, "state"))
+        return self._pack([sequence.precompute(b, p, s, context) for b, p, s in entries])
+
+    def _step(self, where: str, one_frame, params: Params, state, x: Array, context, reverse: bool, precomputed):
         x = check_input(f"Chain.{where}", x, self.dim)
-        members = list(zip(self.bijectors, self._entries(where, params), self._entries(where, state, "state")))
+        params = params.layout if isinstance(params, sequence.Prepared) else params
+        pre = [None] * len(self.bijectors) if precomputed is None else self._entries(where, precomputed, "precomputed")
+        members = list(zip(self.bijectors, self._entries(where, params), self._entries(where, state, "state"), pre))
         total, new_state = jnp.zeros(x.shape[:-1], x.dtype), [None] * len(members)
         for i in (range(len(members) - 1, -1, -1) if reverse else range(len(members))):
-            b, p, s = members[i]
-            x, ld, new_state[i] = one_frame(b, p, s, x, context)
+            b, p, s, c = members[i]
+            x, ld, new_state[i] = one_frame(b, p, s, x, context, c)
             total = total + ld
         return x, total, self._pack(new_state)
 
-    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
-        return self._step("inverse_step", sequence.inverse_step, params, state, x, context, reverse=False)
+    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None, precomputed=None):
+        return self._step("inverse_step", sequence.inverse_step, params, state, x, context, False, precomputed)
 
-    def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
-        return self._step("forward_step", sequence.forward_step, params, state, z, context, reverse=True)
+    def forward_step(self, params: Params, state, z: Array, context: Array | None = None, precomputed=None):
+        return self._step("forward_step", sequence.forward_step, params, state, z, context, True, precomputed)
 
 
 @dataclass(frozen=True)
@@ -148,6 +164,11 @@ class Invert:
 
     def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
         return sequence.inverse_step(self.bijector, params, state, z, context)
+
+
+#: Largest batch for which prepared one-frame passes compute every copy's :func:`sequence.precompute` share before the
+#: loop over the copies; larger batches are bound by arithmetic, not by waiting, and compute it inside.
+HOIST_MAX_BATCH = 8
 
 
 @dataclass(frozen=True)
@@ -192,9 +213,11 @@ class Stack:
         if counts != {self.num_steps}:
             raise ValueError(f"Stack.{where}: parameters are stacked for {sorted(counts, key=str)} steps, the stack "
                              f"has num_steps={self.num_steps}")
-        check_params_dtype(f"Stack.{where}", params, x)
+        if x is not None:
+            check_params_dtype(f"Stack.{where}", params, x)
 
     def _loop(self, fn, params, x, context, reverse: bool):
+        sequence.check_not_prepared("Stack.forward" if reverse else "Stack.inverse", params)
         self._check_params("forward" if reverse else "inverse", params, x)
         total = jnp.zeros(x.shape[:-1], x.dtype)
         if self.unroll:
@@ -225,11 +248,21 @@ class Stack:
         not depend on the parameters, as every built-in one, broadcast over the copies)."""
         if params is None:
             one = sequence.init_state(self.step, None, batch_shape, dtype)
-            return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (self.num_steps,) + a.shape), one)
+            return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (self.num_steps,) + jnp.shape(a)), one)
         return jax.vmap(lambda p: sequence.init_state(self.step, p, batch_shape, dtype))(params)
+
+    def prepare(self, params: Params) -> sequence.Prepared:
+        """A tuple of ``num_steps`` entries, copy ``k``'s parameters as their own arrays, each laid out by the step's
+        ``prepare``. The one-frame passes then pick copy ``k``'s arrays with ``lax.switch`` (a scan that slices a
+        stacked weight copies it every frame, which at batch 1 costs more than the product itself)."""
+        self._check_params("prepare", params, None)
+        copies = [jax.tree_util.tree_map(lambda a, k=k: a[k], params) for k in range(self.num_steps)]
+        return sequence.Prepared(tuple(sequence.prepare(self.step, p) for p in copies))
 
     def _step_loop(self, where: str, one_frame, params: Params, state, x: Array, context, reverse: bool):
         x = check_input(f"Stack.{where}", x, self.dim)
+        if isinstance(params, sequence.Prepared):
+            return self._prepared_loop(where, one_frame, params.layout, state, x, context, reverse)
         self._check_params(where, params, x)
 
         def body(carry, xs):
@@ -238,6 +271,29 @@ class Stack:
             return (x, total + ld), s
 
         (x, total), state = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), (params, state), reverse=reverse)
+        return x, total, state
+
+    def _prepared_loop(self, where: str, one_frame, copies: tuple, state, x: Array, context, reverse: bool):
+        if len(copies) != self.num_steps:
+            raise ValueError(f"Stack.{where}: prepared for {len(copies)} steps, the stack has num_steps={self.num_steps}")
+        pre = None
+        if math.prod(x.shape[:-1]) <= HOIST_MAX_BATCH:
+            # Every copy's share that does not depend on the frame (for the built-in conditioners: the context's
+            # projection and h_{t-1} @ w_hh), before the loop: the loop then waits only on what needs its input.
+            shares = [sequence.precompute(self.step, p, jax.tree_util.tree_map(lambda a, k=k: a[k], state), context)
+                      for k, p in enumerate(copies)]
+            if jax.tree_util.tree_leaves(shares):
+                pre = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *shares)
+        branches = [lambda s, x, c, p=p: one_frame(self.step, p, s, x, context, c) for p in copies]
+
+        def body(carry, xs):
+            x, total = carry
+            k, s, c = xs
+            x, ld, s = lax.switch(k, branches, s, x, c)
+            return (x, total + ld), s
+
+        xs = (jnp.arange(self.num_steps), state, pre)
+        (x, total), state = lax.scan(body, (x, jnp.zeros(x.shape[:-1], x.dtype)), xs, reverse=reverse)
         return x, total, state
 
     def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):

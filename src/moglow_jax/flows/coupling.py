@@ -10,6 +10,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from . import sequence
 from .base import Array, Params, check_context, check_input, check_params
 from .sequence_conditioners import is_sequence_conditioner
 from .transformers import Affine, ScaleKind, Transformer, coupling_scale  # noqa: F401  (coupling_scale re-exported)
@@ -43,6 +44,11 @@ class _Coupling:
         """True when the conditioner is a sequence conditioner (it reads the whole sequence, or carries a state)."""
         return is_sequence_conditioner(self.conditioner)
 
+    @property
+    def _whole_window(self) -> bool:
+        """A window conditioner (``whole_window``, :class:`~.window_conv.WindowConv`): whole windows only."""
+        return getattr(self.conditioner, "whole_window", False)
+
     def _check(self, where: str, x: Array, context) -> tuple[Array, Array | None]:
         x = check_input(f"{type(self).__name__}.{where}", x, self.dim)
         context = check_context(f"{type(self).__name__}.{where}", context, self.context_dim, x.shape[:-1])
@@ -64,7 +70,7 @@ class _Coupling:
 
     def init(self, key: Array, x: Array, context: Array | None = None) -> Params:
         x, context = self._check("init", x, context)
-        if self.sequential:
+        if self.sequential or self._whole_window:
             return {"conditioner": self.conditioner.init(key, self.split, self.context_dim, self.conditioner_out_dim,
                                                          x.dtype)}
         variables = self.conditioner.init(key, x[..., : self.split], context)
@@ -74,39 +80,62 @@ class _Coupling:
     def _couple(self, where: str, x: Array, context, output, generate: bool, params: Params):
         """``x_b`` mapped given ``h, extra = output(x_a, context)``; returns ``(y, log_det, extra)``."""
         x, context = self._check(where, x, context)
-        check_params(f"{type(self).__name__}.{where}", self, params, x)
+        if not isinstance(params, sequence.Prepared):
+            check_params(f"{type(self).__name__}.{where}", self, params, x)
         x_a, x_b = x[..., : self.split], x[..., self.split :]
         h, extra = output(x_a, context)
         y_b, log_det = (self.transformer.generate if generate else self.transformer.normalise)(x_b, h)
         return jnp.concatenate([x_a, y_b], axis=-1), log_det, extra
 
-    def _whole(self, params: Params):
+    def _whole(self, where: str, params: Params):
+        sequence.check_not_prepared(f"{type(self).__name__}.{where}", params)
         return lambda x_a, context: (self._conditioner_output(params, x_a, context), None)
 
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
-        return self._couple("inverse", x, context, self._whole(params), False, params)[:2]
+        return self._couple("inverse", x, context, self._whole("inverse", params), False, params)[:2]
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
-        return self._couple("forward", z, context, self._whole(params), True, params)[:2]
+        return self._couple("forward", z, context, self._whole("forward", params), True, params)[:2]
 
     # One-frame passes (the sequence contract, :mod:`.sequence`).
 
     def init_state(self, params: Params, batch_shape: tuple[int, ...], dtype=jnp.float32):
         return self.conditioner.zero_state(tuple(batch_shape), dtype) if self.sequential else ()
 
-    def _one_frame(self, params: Params, state):
+    def prepare(self, params: Params) -> sequence.Prepared:
+        """The conditioner's parameters laid out for the one-frame passes (its ``prepare``, when it has one)."""
+        inner = params["conditioner"]
+        if self.sequential and hasattr(self.conditioner, "prepare"):
+            inner = self.conditioner.prepare(inner, self.split)
+        return sequence.Prepared({"conditioner": inner})
+
+    def precompute(self, prepared: sequence.Prepared, state, context: Array | None = None):
+        """The conditioner's ``precompute`` (what its step computes before it sees the frame), or None."""
+        if not (self.sequential and hasattr(self.conditioner, "precompute")):
+            return None
+        return self.conditioner.precompute(prepared.layout["conditioner"], state, context)
+
+    def _one_frame(self, where: str, params: Params, state, precomputed):
+        if self._whole_window:
+            raise ValueError(f"{type(self).__name__}.{where}: its conditioner {type(self.conditioner).__name__} reads "
+                             f"whole windows (each frame sees the next one), so it has no one-frame pass")
+        inner = params.layout if isinstance(params, sequence.Prepared) else params
+
         def output(x_a, context):
             if not self.sequential:
-                return self._conditioner_output(params, x_a, context), state
-            h, new_state = self.conditioner.step(params["conditioner"], state, x_a, context)
+                return self._conditioner_output(inner, x_a, context), state
+            extra = () if precomputed is None else (precomputed,)
+            h, new_state = self.conditioner.step(inner["conditioner"], state, x_a, context, *extra)
             return self._checked(h, x_a), new_state
         return output
 
-    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None):
-        return self._couple("inverse_step", x, context, self._one_frame(params, state), False, params)
+    def inverse_step(self, params: Params, state, x: Array, context: Array | None = None, precomputed=None):
+        output = self._one_frame("inverse_step", params, state, precomputed)
+        return self._couple("inverse_step", x, context, output, False, params)
 
-    def forward_step(self, params: Params, state, z: Array, context: Array | None = None):
-        return self._couple("forward_step", z, context, self._one_frame(params, state), True, params)
+    def forward_step(self, params: Params, state, z: Array, context: Array | None = None, precomputed=None):
+        output = self._one_frame("forward_step", params, state, precomputed)
+        return self._couple("forward_step", z, context, output, True, params)
 
 
 def _mlp(out_dim: int, hidden: Sequence[int]):
@@ -166,7 +195,8 @@ class AffineCoupling(_Coupling):
       stateless, and over a sequence each frame is its own batch element; or
     * a sequence conditioner (:mod:`.sequence_conditioners`: LSTM, GRU, temporal convolution, or your own):
       ``forward`` and ``inverse`` then take sequences ``batch + (T, dim)`` with contexts ``batch + (T, context_dim)``
-      and the layer carries the conditioner's state for the one-frame passes (:mod:`.sequence`).
+      and the layer carries the conditioner's state for the one-frame passes (:mod:`.sequence`); or
+    * a window conditioner (``whole_window``, :class:`~.window_conv.WindowConv`): whole windows, no one-frame pass.
     """
 
     dim: int

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.linalg import solve_triangular
 
+from . import sequence
 from .base import Array, Params, check_input, check_params
 
 
@@ -75,14 +76,25 @@ class LULinear:
         p, lower, upper = self.factors(params)
         return p @ lower @ upper
 
+    def prepare(self, params: Params) -> sequence.Prepared:
+        """``W^T``, ``W^{-T}`` (by the layer's own triangular solves applied to the identity) and ``sum(log_abs_s)``,
+        so a one-frame pass is one product: ``z = x @ W^T``, ``x = z @ W^{-T}``."""
+        eye = jnp.eye(self.dim, dtype=params["lower"].dtype)
+        return sequence.Prepared({"weight_t": self.weight(params).T, "inverse_t": self.forward(params, eye)[0],
+                                  "log_det": jnp.sum(params["log_abs_s"])})
+
     def inverse(self, params: Params, x: Array, context: Array | None = None) -> tuple[Array, Array]:
         x = check_input("LULinear.inverse", x, self.dim)
+        if isinstance(params, sequence.Prepared):
+            return x @ params.layout["weight_t"], jnp.broadcast_to(params.layout["log_det"], x.shape[:-1])
         check_params("LULinear.inverse", self, params, x)
         z = _apply_right(self.weight(params), x)
         return z, jnp.broadcast_to(jnp.sum(params["log_abs_s"]), x.shape[:-1])
 
     def forward(self, params: Params, z: Array, context: Array | None = None) -> tuple[Array, Array]:
         z = check_input("LULinear.forward", z, self.dim)
+        if isinstance(params, sequence.Prepared):
+            return z @ params.layout["inverse_t"], jnp.broadcast_to(-params.layout["log_det"], z.shape[:-1])
         check_params("LULinear.forward", self, params, z)
         p, lower, upper = self.factors(params)
         y = z @ p  # P^T z for every vector

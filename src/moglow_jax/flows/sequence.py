@@ -25,6 +25,14 @@ Running ``inverse_step`` over ``t = 0 .. T-1`` from ``init_state`` gives ``inver
 seeing ``x_t``. The coupling's conditioner reads only the pass-through half, which both directions know,
 so the whole-sequence ``forward`` needs no loop over time either.
 
+Generation calls ``forward_step`` once per frame with the same parameters, so a bijector may lay them out for it
+once: ``prepare(params) -> Prepared`` (optional). The one-frame passes accept a :class:`Prepared` in place of the
+parameters, with the same results to float rounding (a test pins it for every built-in bijector and conditioner);
+the whole-sequence passes take the parameters themselves. :class:`Stack` prepares each copy's parameters as their
+own arrays (a scan that slices a stacked weight copies it every frame), :class:`LULinear` its inverse matrix, the
+built-in sequence conditioners their weights split by input. Use :func:`prepare`, which returns the parameters
+unchanged for a bijector without the method.
+
 Stateless bijectors (:class:`ActNorm`, :class:`LULinear`, :class:`Permute`, a coupling with a per-frame
 conditioner) satisfy the contract as they are: their ``forward`` and ``inverse`` treat ``T`` as one more batch
 axis, and the functions below give them an empty state and one-frame passes that are their ``forward`` and
@@ -35,7 +43,7 @@ methods, when a bijector may be stateless.
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax.numpy as jnp
 
@@ -57,6 +65,25 @@ class SequenceBijector(Bijector, Protocol):
                      ) -> tuple[Array, Array, State]: ...
 
 
+class Prepared(NamedTuple):
+    """Parameters laid out by a bijector's ``prepare`` for its one-frame passes; ``layout`` is the bijector's own."""
+
+    layout: Any
+
+
+def prepare(bijector, params: Params):
+    """``bijector.prepare(params)``, or ``params`` unchanged for a bijector without the method. Compute it once per
+    set of parameters (outside the loop over frames) and pass it to :func:`forward_step` or :func:`inverse_step`."""
+    return bijector.prepare(params) if hasattr(bijector, "prepare") else params
+
+
+def check_not_prepared(where: str, params) -> None:
+    """The whole-sequence passes take the parameters themselves, not their one-frame layout."""
+    if isinstance(params, Prepared):
+        raise ValueError(f"{where}: got prepared parameters (flows.sequence.prepare), which only the one-frame passes "
+                         f"(forward_step, inverse_step) take; pass the parameters themselves")
+
+
 def is_stateful(bijector) -> bool:
     """True when ``bijector`` carries state over time (it has its own one-frame passes)."""
     return hasattr(bijector, "init_state")
@@ -67,17 +94,29 @@ def init_state(bijector, params: Params, batch_shape: tuple[int, ...], dtype=jnp
     return bijector.init_state(params, tuple(batch_shape), dtype) if is_stateful(bijector) else ()
 
 
-def inverse_step(bijector, params: Params, state: State, x: Array, context: Array | None = None):
+def precompute(bijector, prepared, state: State, context: Array | None = None):
+    """What a one-frame pass can compute before it sees the frame (from prepared parameters, the state and the
+    context alone): ``bijector.precompute(...)``, or None for a bijector without the method. Passing it to
+    :func:`forward_step` or :func:`inverse_step` (``precomputed=``) gives the same frame; :class:`Stack` uses it to
+    compute every copy's share before its loop over the copies."""
+    return bijector.precompute(prepared, state, context) if hasattr(bijector, "precompute") else None
+
+
+def inverse_step(bijector, params: Params, state: State, x: Array, context: Array | None = None, precomputed=None):
     """One frame in the normalising direction: ``(z_t, log_det_t, next state)``."""
     if is_stateful(bijector):
-        return bijector.inverse_step(params, state, x, context)
+        if precomputed is None:
+            return bijector.inverse_step(params, state, x, context)
+        return bijector.inverse_step(params, state, x, context, precomputed)
     z, log_det = bijector.inverse(params, x, context)
     return z, log_det, state
 
 
-def forward_step(bijector, params: Params, state: State, z: Array, context: Array | None = None):
+def forward_step(bijector, params: Params, state: State, z: Array, context: Array | None = None, precomputed=None):
     """One frame in the generative direction: ``(x_t, log_det_t, next state)``."""
     if is_stateful(bijector):
-        return bijector.forward_step(params, state, z, context)
+        if precomputed is None:
+            return bijector.forward_step(params, state, z, context)
+        return bijector.forward_step(params, state, z, context, precomputed)
     x, log_det = bijector.forward(params, z, context)
     return x, log_det, state

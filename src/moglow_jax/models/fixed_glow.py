@@ -42,7 +42,7 @@ from ..flows.base import standard_normal_log_prob
 from ..flows.coupling import AffineCoupling
 from ..flows.glow import glow
 from ..flows.multiscale import LearnedPrior, Level, MultiScale
-from ..flows.sequence_conditioners import WindowConv
+from ..flows.window_conv import WindowConv
 
 Array = jax.Array
 

@@ -21,8 +21,9 @@ The flow sees sequences time-major, ``(T, batch, D)`` (its recurrences loop over
 transposes); a custom flow's sequence conditioners are built with ``time_major=True``.
 
 Speed variants live beside the plain maths, switchable and pinned equal by tests: the LSTM's hand-written backward
-pass (``fused_backward``) and the generation plan (:mod:`.moglow_generation`, ``plan`` of
-:func:`generate_from_latent`); ``benchmarks/variants.py`` measures each against its plain path.
+pass (``fused_backward``) and the generation plan (:func:`generation_plan`, the flow's parameters laid out once
+for its one-frame passes by :func:`moglow_jax.flows.sequence.prepare`; ``plan`` of :func:`generate_from_latent`);
+``benchmarks/variants.py`` measures each against its plain path.
 
 Units: whatever the data pipeline gives (normalised features); see :mod:`moglow_jax.data`.
 """
@@ -37,10 +38,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..flows import sequence_conditioners
+from ..flows import sequence, sequence_conditioners
 from ..flows.coupling import AffineCoupling, Coupling
 from ..flows.glow import STEP_NAMES, glow
-from . import moglow_generation, windows
+from . import windows
 from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
 from .windows import conditioning, dropout_mask
 
@@ -247,16 +248,19 @@ def _advance(state: StreamState, conditioner, pose, controls) -> StreamState:
     return StreamState(conditioner, *windows.advance(state.history, pose, controls))
 
 
-generation_plan = moglow_generation.generation_plan
+def generation_plan(cfg: MoGlowConfig, params, *, flow=None) -> sequence.Prepared:
+    """The flow's parameters laid out for generation, once per set of parameters (a rollout or a streaming loop
+    computes it once and passes it to every frame): each flow step's weights as their own arrays, each LU layer's
+    inverse matrix, each conditioner's weights split by input (:func:`moglow_jax.flows.sequence.prepare`)."""
+    return sequence.prepare(_flow(cfg, flow), params)
 
 
 def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control, z, plan=None, *,
                          flow=None) -> tuple[Array, StreamState]:
     """One frame in the generative direction from a given latent ``z`` ``(batch, D)``.
 
-    ``plan``: a :class:`moglow_generation.GenerationPlan` precomputed by a rollout (:func:`generation_plan`),
-    None to build one in this call, or False for the plain path (the flow's own ``forward_step``; same values).
-    A custom ``flow`` always takes the plain path.
+    ``plan``: the :func:`generation_plan` of ``params``, precomputed by a rollout, None to build one in this call,
+    or False for the plain path (the flow's ``forward_step`` on the stacked parameters; the same values).
     """
     f = _flow(cfg, flow)
     _check_state(cfg, f, state)
@@ -266,13 +270,9 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
         raise ValueError(f"MoGlow: z must have shape ({state.poses.shape[0]}, {cfg.pose_dim}), got {z.shape}")
     cond, controls = windows.frame_cond(state.history, control)
     z = z.astype(state.poses.dtype)
-    if plan is False or flow is not None:
-        pose, _, conditioner = f.forward_step(params, state.conditioner, z, cond)
-    else:
-        plan = generation_plan(cfg, params) if plan is None else plan
-        h, c = state.conditioner["coupling"]
-        pose, h, c = moglow_generation.generate(cfg, params, cond, z, h, c, plan)
-        conditioner = {**state.conditioner, "coupling": (h, c)}
+    if plan is None:
+        plan = generation_plan(cfg, params, flow=flow)
+    pose, _, conditioner = f.forward_step(params if plan is False else plan, state.conditioner, z, cond)
     return pose, _advance(state, conditioner, pose, controls)
 
 
@@ -326,7 +326,7 @@ def sample_from_latents(cfg: MoGlowConfig, params, latents, controls, initial_po
     if latents.shape[0] != history.poses.shape[0]:
         raise ValueError(f"MoGlow: latents batch {latents.shape[0]} != initial_poses batch {history.poses.shape[0]}")
     f = _flow(cfg, flow)
-    plan = generation_plan(cfg, params) if flow is None else False
+    plan = generation_plan(cfg, params, flow=flow)
 
     def body(state, xs):
         control, z = xs
@@ -354,7 +354,7 @@ def sample(cfg: MoGlowConfig, params, key, controls, initial_poses, temperature=
     history, future = windows.rollout_inputs(cfg, controls, initial_poses, num_frames, global_cond)
     f = _flow(cfg, flow)
     keys = jax.random.split(key, num_frames)
-    plan = generation_plan(cfg, params) if flow is None else False
+    plan = generation_plan(cfg, params, flow=flow)
 
     def body(state, xs):
         control, k = xs

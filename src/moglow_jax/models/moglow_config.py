@@ -7,7 +7,7 @@ from typing import Any, Literal, NamedTuple
 
 import jax
 
-from ..flows import distributions, recurrent, transformers
+from ..flows import distributions, sequence_conditioners, transformers
 from . import windows
 
 Array = jax.Array
@@ -25,7 +25,8 @@ class MoGlowConfig:
     hidden: int = 512
     num_layers: int = 2
     dropout: float = 0.7
-    network: recurrent.Kind = "lstm"
+    #: The couplings' conditioner, by name (:data:`moglow_jax.flows.sequence_conditioners.NETWORKS`).
+    network: Literal["lstm", "gru", "ff", "tcn", "gtcn"] = "lstm"
     two_biases: bool = True
     scale_kind: Literal["sigmoid", "exp", "additive"] = "sigmoid"
     #: The couplings' elementwise transformer: "affine" (``scale_kind``) or "spline", a rational-quadratic spline
@@ -38,9 +39,9 @@ class MoGlowConfig:
     base: Literal["normal", "student_t"] = "normal"
     base_df: float | None = None
     global_dim: int = 0
-    #: LSTM only: reverse-mode derivatives from the hand-written backward pass (:func:`flows.recurrent.lstm_layer`,
-    #: :func:`recurrent.project`); the same derivatives as autodiff to float rounding. It has no forward-mode
-    #: rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
+    #: LSTM only: reverse-mode derivatives from the hand-written backward pass
+    #: (:func:`moglow_jax.flows.sequence_conditioners.lstm.lstm_layer`); the same derivatives as autodiff to float
+    #: rounding. It has no forward-mode rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
     fused_backward: bool = True
 
     def __post_init__(self):
@@ -51,8 +52,9 @@ class MoGlowConfig:
             raise ValueError("MoGlowConfig: tau, lookahead and global_dim must be >= 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"MoGlowConfig.dropout must be in [0, 1), got {self.dropout}")
-        if self.network not in recurrent.GATES:
-            raise ValueError(f"MoGlowConfig.network must be one of {sorted(recurrent.GATES)}, got {self.network!r}")
+        if self.network not in sequence_conditioners.NETWORKS:
+            raise ValueError(f"MoGlowConfig.network must be one of {sorted(sequence_conditioners.NETWORKS)}, "
+                             f"got {self.network!r}")
         if self.scale_kind not in ("sigmoid", "exp", "additive"):
             raise ValueError(f"MoGlowConfig.scale_kind must be 'sigmoid', 'exp' or 'additive', got {self.scale_kind!r}")
         if self.transformer not in ("affine", "spline"):
@@ -115,9 +117,9 @@ class StreamState(NamedTuple):
     """Carry of the autoregressive rollout (a pytree).
 
     ``conditioner``: the flow's state (:mod:`moglow_jax.flows.sequence`); for the default flow a dict with one
-    entry per step member, ``{"actnorm": (), "linear": (), "coupling": (h, c)}``, ``h`` and ``c`` the recurrent
-    states ``(K, layers, batch, hidden)`` (``tcn``: ``h`` holds each step's past activations,
-    ``(K, 2^layers - 1, batch, hidden)``, and ``c`` is empty); ``poses``: the last ``tau`` poses,
+    entry per step member, ``{"actnorm": (), "linear": (), "coupling": s}``, ``s`` the conditioner's own state
+    stacked over the K steps (LSTM: ``(h, c)``, each ``(K, layers, batch, hidden)``; GRU: ``h``; convolutions: each
+    step's past activations, ``(K, 2^layers - 1, batch, hidden)``; feed-forward: ``()``); ``poses``: the last ``tau`` poses,
     ``(batch, tau, D)``; ``controls``: the last ``tau + lambda`` controls, ``(batch, tau + lambda, C)``;
     ``global_cond``: ``(batch, G)``.
     """

@@ -52,6 +52,9 @@ class TrainConfig:
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
+    #: Styles left out of training and validation, comma-separated (``elderly`` or ``elderly,youthful``): for
+    #: measuring how a model scores capture of a style it has never seen. Empty: every style.
+    held_out_styles: str = ""
     #: Pose features that never vary in the training data (the hips' local x and z): ``jitter`` keeps them in
     #: the model, normalised to 1 mm and jittered; ``drop`` models only the others (set the model's
     #: ``pose_dim`` to their number: 61 for the Bandai skeleton) and restores the constants in every sample.
@@ -68,6 +71,19 @@ class TrainConfig:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "model"}
         d["model"] = dataclasses.asdict(self.model)
         return d
+
+    @property
+    def held_out(self) -> tuple[str, ...]:
+        """:attr:`held_out_styles` as a tuple, each a style of the capture (``data.dataset.STYLES``)."""
+        from ..data.dataset import STYLES
+
+        names = tuple(n.strip() for n in self.held_out_styles.split(",") if n.strip())
+        unknown = [n for n in names if n not in STYLES]
+        if unknown:
+            raise ValueError(f"held_out_styles: unknown style {unknown[0]!r}; the styles are {', '.join(STYLES)}")
+        if len(set(names)) >= len(STYLES):
+            raise ValueError("held_out_styles: at least one style must be left for training")
+        return names
 
     @property
     def features(self):
@@ -196,4 +212,5 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
+    cfg.held_out  # noqa: B018  (names an unknown style)
     return cfg

@@ -10,11 +10,19 @@ from ..models import registry
 from ..runs.config import TrainConfig
 
 
+def without_styles(files: list, styles: tuple[str, ...]) -> list:
+    """The files whose name's style is not one of ``styles`` (files of another naming are kept)."""
+    if not styles:
+        return files
+    return [f for f in files if D.NAME_PATTERN.search(f.name) is None or D.labels(f)["style"] not in styles]
+
+
 def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | None = None):
     """Training sampler (this process's shard), validation windows and the normaliser."""
     settings = cfg.features
-    train = D.load_split("train", data_dir, settings, max_clips=cfg.max_clips)
-    val_files = D.split_files(data_dir, "val")
+    train_files = without_styles(D.split_files(data_dir, "train"), cfg.held_out)
+    train = D.load_clips(D.spread(train_files, cfg.max_clips), settings)
+    val_files = without_styles(D.split_files(data_dir, "val"), cfg.held_out)
     if cfg.max_clips:  # a strided subset of the validation files, about a quarter as many as the training clips
         val_files = val_files[:: max(1, len(val_files) // max(1, cfg.max_clips // 4))]
     val = D.load_clips(val_files, settings)
