@@ -92,7 +92,7 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     for model in ("moglow", "lstm_mse"):
         run = tmp_path / model
         args = ["train", "--preset", "tiny", "--model-type", model, "--data", str(data_dir), "--run", str(run), "--quiet"]
-        extra = ["flow_steps=2"] if model == "moglow" else []
+        extra = ["flow_steps=2", "lookahead=2"] if model == "moglow" else []  # windows of tau + lookahead context
         assert cli.main(args + sum((["--set", o] for o in QUICK + extra), [])) == 0
         runs.append(str(run))
     out = tmp_path / "eval"

@@ -128,6 +128,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     skeleton = Run(loaded[0][0]).skeleton() if bvh_dir else None
     clips = _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton, on_mismatch)
     tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10
+    # Frames before the scored ones that the most demanding run needs (tau + lookahead for MoGlow).
+    context = max([tau] + [registry.spec(c.model_type).context_frames(c.model) for _, c, _, _ in loaded])
     joints = list(clips[0].features.skeleton.pose_joints)
     toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
     long_clips = [c for c in clips if c.features.num_frames >= tau + 16]
@@ -150,9 +152,9 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         name = f"{cfg.model_type} ({run.name})"
         spec = registry.spec(cfg.model_type)
         row = {}
-        windows = D.all_windows(clips, normaliser, tau + NLL_FRAMES)
+        windows = D.all_windows(clips, normaliser, context + NLL_FRAMES)
         if spec.eval_nll is not None:
-            skip = tau - spec.context_frames(cfg.model)  # every model scores the same last NLL_FRAMES frames
+            skip = context - spec.context_frames(cfg.model)  # every model scores the same last NLL_FRAMES frames
             windows = {k: (v[:, skip:] if k in ("poses", "controls") else v) for k, v in windows.items()}
             nll = evaluate_windows(cfg, params, windows)
             row["nll_nats_per_dim"] = nll
