@@ -149,6 +149,13 @@ def check_params(layer: str, bijector, params: Params, x: Array) -> None:
                              f"layer expects {tuple(want[path].shape)} (parameters of another layer or size?)")
 
 
+def check_params_alone(layer: str, bijector, params: Params) -> None:
+    """:func:`check_params` where no input is at hand (``prepare``): the dtype is the parameters' floating one."""
+    floats = [leaf.dtype for leaf in jax.tree_util.tree_leaves(params)
+              if hasattr(leaf, "dtype") and jnp.issubdtype(leaf.dtype, jnp.floating)]
+    check_params(layer, bijector, params, jax.ShapeDtypeStruct((1, bijector.dim), floats[0] if floats else jnp.float32))
+
+
 def sum_last(v: Array, batch_shape: tuple[int, ...]) -> Array:
     """Sum per-channel log-scales to a ``batch_shape`` log-determinant."""
     return jnp.broadcast_to(jnp.sum(v, axis=-1), batch_shape)

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from . import sequence
-from .base import Array, Params, check_context, check_input, check_params
+from .base import Array, Params, check_context, check_input, check_params, check_params_alone
 from .sequence_conditioners import is_sequence_conditioner
 from .transformers import Affine, ScaleKind, Transformer, coupling_scale  # noqa: F401  (coupling_scale re-exported)
 
@@ -104,6 +104,7 @@ class _Coupling:
 
     def prepare(self, params: Params) -> sequence.Prepared:
         """The conditioner's parameters laid out for the one-frame passes (its ``prepare``, when it has one)."""
+        check_params_alone(f"{type(self).__name__}.prepare", self, params)
         inner = params["conditioner"]
         if self.sequential and hasattr(self.conditioner, "prepare"):
             inner = self.conditioner.prepare(inner, self.split)

@@ -10,7 +10,7 @@ from jax import lax
 from jax.scipy.linalg import solve_triangular
 
 from . import sequence
-from .base import Array, Params, check_input, check_params
+from .base import Array, Params, check_input, check_params, check_params_alone
 
 
 def random_rotation(key: Array, dim: int, dtype=jnp.float32) -> Array:
@@ -79,6 +79,7 @@ class LULinear:
     def prepare(self, params: Params) -> sequence.Prepared:
         """``W^T``, ``W^{-T}`` (by the layer's own triangular solves applied to the identity) and ``sum(log_abs_s)``,
         so a one-frame pass is one product: ``z = x @ W^T``, ``x = z @ W^{-T}``."""
+        check_params_alone("LULinear.prepare", self, params)
         eye = jnp.eye(self.dim, dtype=params["lower"].dtype)
         return sequence.Prepared({"weight_t": self.weight(params).T, "inverse_t": self.forward(params, eye)[0],
                                   "log_det": jnp.sum(params["log_abs_s"])})
