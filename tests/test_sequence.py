@@ -184,8 +184,7 @@ def test_named_errors_of_prepared_parameters_and_conditioner_names():
     with pytest.raises(ValueError, match="only the one-frame passes"):
         flow.inverse(flow.prepare(params), x, c)
     # Parameters of another size are named when they are prepared, not inside the rollout.
-    wider = build("gru").step.bijectors[2]
-    other = flows.AffineCoupling(D + 1, wider.conditioner, C)
+    other = flows.AffineCoupling(D + 1, flow.step.bijectors[2].conditioner, C)
     with pytest.raises(ValueError, match=r"AffineCoupling.prepare \(dim=6\): parameter 'conditioner/net/0/w_ih'"):
         other.prepare(jax.tree_util.tree_map(lambda a: a[0], params["coupling"]))
     with pytest.raises(ValueError, match=r"LULinear.prepare \(dim=4\)"):

@@ -35,14 +35,14 @@ class FeedForward:
 
     def run_sequence(self, params: Params, inputs: Array, context: Array | None = None) -> Array:
         gx = L.first_projection(params["net"][0], inputs, context)
-        return L.output(params, self._top(gx, params["net"][1]), gx.shape[:-1])
+        return L.output(self._top(gx, params["net"][1]), gx.shape[:-1], **params["out"])
 
     def zero_state(self, batch_shape: tuple[int, ...], dtype=jnp.float32):
         return ()
 
     def prepare(self, params: Params, in_dim: int) -> L.PreparedNetwork:
         """Weights split by input."""
-        return L.prepare_network(params, in_dim, (dict(params["net"][1]),))
+        return L.prepare_network(params, in_dim, (params["net"][1],))
 
     def precompute(self, prepared: L.PreparedNetwork, state, context: Array | None = None) -> dict:
         """What a frame needs before its inputs: the context's projection."""
@@ -50,5 +50,6 @@ class FeedForward:
 
     def step(self, params, state, inputs: Array, context: Array | None = None, precomputed: dict | None = None):
         p = L.as_prepared(self, params, inputs)
-        share = None if precomputed is None else precomputed["context"]
-        return L.frame_output(p, self._top(L.frame_projection(p, inputs, context, share), p.layers[0]), inputs.shape[:-1]), state
+        pre = self.precompute(p, state, context) if precomputed is None else precomputed
+        top = self._top(L.frame_projection(p, inputs, pre["context"]), p.layers[0])
+        return L.output(top, inputs.shape[:-1], p.out_w, p.out_b), state

@@ -60,14 +60,14 @@ class GRU:
                 return h, h
 
             _, seq = lax.scan(body, jnp.zeros((seq.shape[1], self.hidden), seq.dtype), seq)
-        return L.output(params, seq if self.time_major else jnp.swapaxes(seq, 0, 1), gx.shape[:-1])
+        return L.output(seq if self.time_major else jnp.swapaxes(seq, 0, 1), gx.shape[:-1], **params["out"])
 
     def zero_state(self, batch_shape: tuple[int, ...], dtype=jnp.float32):
         return jnp.zeros((self.layers, math.prod(batch_shape), self.hidden), dtype)
 
     def prepare(self, params: Params, in_dim: int) -> L.PreparedNetwork:
         """Weights split by input."""
-        return L.prepare_network(params, in_dim, tuple(dict(p) for p in params["net"]))
+        return L.prepare_network(params, in_dim, tuple(params["net"]))
 
     def precompute(self, prepared: L.PreparedNetwork, state, context: Array | None = None) -> dict:
         """What a frame needs before its inputs: the context's projection and every layer's ``h_{t-1} @ w_hh + b_hh``."""
@@ -77,10 +77,10 @@ class GRU:
     def step(self, params, state, inputs: Array, context: Array | None = None, precomputed: dict | None = None):
         p = L.as_prepared(self, params, inputs)
         pre = self.precompute(p, state, context) if precomputed is None else precomputed
-        gx = L.frame_projection(p, inputs, context, pre["context"])
+        gx = L.frame_projection(p, inputs, pre["context"])
         new_h = []
         for layer, w in enumerate(p.layers):
             if layer > 0:
                 gx = new_h[-1] @ w["w_ih"] + w["b_ih"]
             new_h.append(gru_cell(gx, pre["recurrent"][layer], state[layer]))
-        return L.frame_output(p, new_h[-1], inputs.shape[:-1]), jnp.stack(new_h)
+        return L.output(new_h[-1], inputs.shape[:-1], p.out_w, p.out_b), jnp.stack(new_h)

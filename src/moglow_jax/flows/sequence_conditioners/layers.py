@@ -128,11 +128,10 @@ def context_projection(p: PreparedNetwork, context: Array | None) -> Array:
     return p.bias if context is None else context.reshape(-1, context.shape[-1]) @ p.context + p.bias
 
 
-def frame_projection(p: PreparedNetwork, inputs: Array, context: Array | None, context_share=None) -> Array:
-    """One frame's first-layer projection from the prepared layout, folded to ``(batch, G*H)``;
-    ``context_share``: :func:`context_projection`, when computed before."""
-    share = context_projection(p, context) if context_share is None else context_share
-    return inputs.reshape(-1, inputs.shape[-1]) @ p.inputs + share
+def frame_projection(p: PreparedNetwork, inputs: Array, context_share: Array) -> Array:
+    """One frame's first-layer projection from the prepared layout and its :func:`context_projection`, folded to
+    ``(batch, G*H)``."""
+    return inputs.reshape(-1, inputs.shape[-1]) @ p.inputs + context_share
 
 
 def fold(gx: Array, time_major: bool) -> Array:
@@ -140,14 +139,10 @@ def fold(gx: Array, time_major: bool) -> Array:
     return gx.reshape(gx.shape[:1] + (-1, gx.shape[-1])) if time_major else gx.reshape((-1,) + gx.shape[-2:])
 
 
-def output(params: Params, top: Array, lead: tuple[int, ...]) -> Array:
-    """The zero-initialised output layer on the top layer's activations, unfolded to the ``lead`` axes."""
-    out = top @ params["out"]["w"] + params["out"]["b"]
-    return out.reshape(lead + out.shape[-1:])
-
-
-def frame_output(p: PreparedNetwork, top: Array, lead: tuple[int, ...]) -> Array:
-    out = top @ p.out_w + p.out_b
+def output(top: Array, lead: tuple[int, ...], w: Array, b: Array) -> Array:
+    """The zero-initialised output layer ``top @ w + b`` on the top layer's activations, unfolded to the ``lead``
+    axes (``w``, ``b``: a conditioner's ``params["out"]``, or its prepared ``out_w``, ``out_b``)."""
+    out = top @ w + b
     return out.reshape(lead + out.shape[-1:])
 
 

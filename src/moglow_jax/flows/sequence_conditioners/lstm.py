@@ -159,7 +159,7 @@ class LSTM:
         gx = L.first_projection(params["net"][0], inputs, context, self.fused_backward, self.context_is_data)
         flat = L.fold(gx, self.time_major)
         top = run_layers(params["net"], flat if self.time_major else jnp.swapaxes(flat, 0, 1), self.fused_backward)
-        return L.output(params, top if self.time_major else jnp.swapaxes(top, 0, 1), gx.shape[:-1])
+        return L.output(top if self.time_major else jnp.swapaxes(top, 0, 1), gx.shape[:-1], **params["out"])
 
     def zero_state(self, batch_shape: tuple[int, ...], dtype=jnp.float32):
         z = jnp.zeros((self.layers, math.prod(batch_shape), self.hidden), dtype)
@@ -179,7 +179,7 @@ class LSTM:
     def step(self, params, state, inputs: Array, context: Array | None = None, precomputed: dict | None = None):
         p = L.as_prepared(self, params, inputs)
         pre = self.precompute(p, state, context) if precomputed is None else precomputed
-        gx = L.frame_projection(p, inputs, context, pre["context"])
+        gx = L.frame_projection(p, inputs, pre["context"])
         hs, cs = state
         new_h, new_c = [], []
         for layer, w in enumerate(p.layers):
@@ -188,4 +188,4 @@ class LSTM:
             h, c, _ = lstm_cell(gx + pre["recurrent"][layer], cs[layer])
             new_h.append(h)
             new_c.append(c)
-        return L.frame_output(p, new_h[-1], inputs.shape[:-1]), (jnp.stack(new_h), jnp.stack(new_c))
+        return L.output(new_h[-1], inputs.shape[:-1], p.out_w, p.out_b), (jnp.stack(new_h), jnp.stack(new_c))

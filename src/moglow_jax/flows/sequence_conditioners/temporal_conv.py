@@ -112,7 +112,7 @@ class TemporalConv:
         a = self._first(flat)
         for d, p in zip(dilations(self.layers), params["net"][1:]):
             a = self._block(p, a, _delay(a, d, axis))
-        return L.output(params, a, gx.shape[:-1])
+        return L.output(a, gx.shape[:-1], **params["out"])
 
     def zero_state(self, batch_shape: tuple[int, ...], dtype=jnp.float32):
         """Every block's past activations, zero: ``(2^layers - 1, prod(batch_shape), hidden)``."""
@@ -120,7 +120,7 @@ class TemporalConv:
 
     def prepare(self, params: Params, in_dim: int) -> L.PreparedNetwork:
         """Weights split by input."""
-        return L.prepare_network(params, in_dim, tuple(dict(p) for p in params["net"][1:]))
+        return L.prepare_network(params, in_dim, tuple(params["net"][1:]))
 
     def precompute(self, prepared: L.PreparedNetwork, state, context: Array | None = None) -> dict:
         """What a frame needs before its inputs: the context's projection."""
@@ -128,14 +128,14 @@ class TemporalConv:
 
     def step(self, params, state, inputs: Array, context: Array | None = None, precomputed: dict | None = None):
         p = L.as_prepared(self, params, inputs)
-        share = None if precomputed is None else precomputed["context"]
-        a = self._first(L.frame_projection(p, inputs, context, share))
+        pre = self.precompute(p, state, context) if precomputed is None else precomputed
+        a = self._first(L.frame_projection(p, inputs, pre["context"]))
         rows = []
         for d, w in zip(dilations(self.layers), p.layers):
             past = state[d - 1 : 2 * d - 1]  # a^l_{t-d} .. a^l_{t-1}
             rows += [past[1:], a[None]]
             a = self._block(w, a, past[0])
-        return L.frame_output(p, a, inputs.shape[:-1]), jnp.concatenate(rows, axis=0)
+        return L.output(a, inputs.shape[:-1], p.out_w, p.out_b), jnp.concatenate(rows, axis=0)
 
 
 @dataclass(frozen=True)
