@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from moglow_jax import cli
-from moglow_jax.runs import build_config, load_params
+from moglow_jax.runs import Run, RunError, build_config, load_params
 from moglow_jax.training import trainer
 from moglow_jax.training.optim import noam_schedule
 from moglow_jax.training.steps import make_train_step
@@ -43,9 +44,20 @@ def test_resumed_run_equals_uninterrupted(data_dir, cache, tmp_path):
     full = trainer.train(cfg, tmp_path / "full", data_dir, progress=False)
     part = trainer.train(cfg, tmp_path / "part", data_dir, progress=False, stop_after=3)
     assert part["status"] == "interrupted" and part["step"] == 3
+    shutil.copytree(tmp_path / "part", tmp_path / "at3")  # the run as it stood at step 3
     with pytest.raises(trainer.TrainingError, match="--resume"):
         trainer.train(cfg, tmp_path / "part", data_dir, progress=False)
     rest = trainer.train(cfg, tmp_path / "part", data_dir, progress=False, resume=True)
+    # RUN@STEP reads a kept checkpoint: the parameters the run had then, and the metrics logged up to it.
+    pinned, then, latest = (load_params(p)[1] for p in (f"{tmp_path / 'part'}@3", tmp_path / "at3", tmp_path / "part"))
+    for a, b in zip(jax.tree_util.tree_leaves(pinned), jax.tree_util.tree_leaves(then)):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(pinned), jax.tree_util.tree_leaves(latest)))
+    assert max(r["step"] for r in Run(f"{tmp_path / 'part'}@3").metrics()) == 3
+    with pytest.raises(RunError, match=r"no checkpoint at step 5 .*kept: "):
+        load_params(f"{tmp_path / 'part'}@5")
+    with pytest.raises(trainer.TrainingError, match="read-only"):
+        trainer.train(cfg, f"{tmp_path / 'part'}@3", data_dir, progress=False, resume=True)
     assert rest["step"] == full["step"] == 6
     for a, b in zip(leaves(full["state"]), leaves(rest["state"])):
         np.testing.assert_array_equal(a, b)

@@ -2,6 +2,7 @@
 
     python experiments/locomotion/walking_eval.py --runs ~/runs/walking/demo-base ~/runs/walking/demo-dropout \
         --temperatures 0.8 1.0 --out experiments/locomotion/results/walking_study_val.json
+    python experiments/locomotion/walking_eval.py --runs ~/runs/walking/main@4500 ...    # a run at a kept step
 
 Per run and temperature: ``moglow-jax evaluate`` on ``--clips`` validation clips (``--samples`` each, from their
 first real poses) and ``evaluate --paths`` along straight, circle, figure-eight and stop-and-go at walking speed
@@ -23,7 +24,7 @@ import numpy as np
 
 from moglow_jax.evaluation.evaluate import evaluate_runs
 from moglow_jax.evaluation.paths import evaluate_paths
-from moglow_jax.runs import load_params
+from moglow_jax.runs import Run, load_params
 
 KEYS = ("stance_fraction", "skate_fraction", "contact_speed_ms", "jerk_ms3", "frechet_kinetic", "skate_fraction_locked",
         "contact_speed_ms_locked", "root_shift_max_m")
@@ -45,7 +46,7 @@ def main(argv=None) -> int:
     rows, real = [], {}
     for run in args.runs:
         cfg, _, _ = load_params(run)
-        step = max((json.loads(l)["step"] for l in (Path(run) / "metrics.jsonl").read_text().splitlines()), default=0)
+        step = max((r["step"] for r in Run(run).metrics() if "step" in r), default=0)
         for t in args.temperatures:
             with tempfile.TemporaryDirectory() as tmp:
                 split = evaluate_runs([run], tmp, args.split, args.data, samples=args.samples, max_clips=args.clips,

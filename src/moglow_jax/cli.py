@@ -175,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_train)
 
     s = sub.add_parser("sample", help="generate motion along a control path from a trained run")
-    s.add_argument("--run", required=True, help="run directory of a trained moglow model")
+    s.add_argument("--run", required=True, help="run directory of a trained moglow model (RUN@STEP: at a kept checkpoint)")
     s.add_argument("--out", required=True, help="output folder (npz, GIF/MP4, PNG)")
     s.add_argument("--path", default="figure-eight", help="straight, circle, figure-eight or stop-and-go (default figure-eight)")
     s.add_argument("--csv", default=None, help="CSV of waypoints 'x,z' in metres (overrides --path)")
@@ -208,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_export)
 
     e = sub.add_parser("evaluate", help="held-out NLL and motion metrics of one or more runs, with a report")
-    e.add_argument("--runs", nargs="+", required=True, help="run directories")
+    e.add_argument("--runs", nargs="+", required=True, help="run directories (RUN@STEP: a run at one of its kept checkpoints)")
     e.add_argument("--out", required=True, help="output folder (metrics.json, report.md, plots)")
     e.add_argument("--split", default="test", help="train, val or test (default test)")
     e.add_argument("--bvh-dir", default=None, help="evaluate on a folder of BVH files instead of a split")

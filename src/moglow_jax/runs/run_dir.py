@@ -12,11 +12,15 @@ Layout::
 
 Every JSON file is written to a temporary name and renamed, so a crash never leaves half a file. A checkpoint
 holds the parameters, the optimiser state, the step and the random key.
+
+``RUN@STEP`` (``~/runs/walk@4500``) names the run at one of its kept checkpoints: sampling and evaluation read
+that step's parameters and the metrics logged up to it; training refuses it (a run resumes from its latest).
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -54,13 +58,17 @@ def _read_json(path: Path, what: str):
 
 
 class Run:
-    """A run directory at ``path`` (created by :meth:`create`, read by the other methods)."""
+    """A run directory at ``path`` (created by :meth:`create`, read by the other methods); ``path@STEP`` pins a step."""
 
     def __init__(self, path):
-        self.path = Path(path)
+        text, self.step = str(path), None
+        pinned = re.fullmatch(r"(.+)@(\d+)", text)
+        if pinned and not Path(text).exists():  # a directory really named "x@12" is still itself
+            text, self.step = pinned.group(1), int(pinned.group(2))
+        self.path = Path(text)
 
     def __repr__(self) -> str:
-        return f"Run({str(self.path)!r})"
+        return f"Run({str(self.path) + ('' if self.step is None else f'@{self.step}')!r})"
 
     # ------------------------------------------------------------------------------------ files
 
@@ -123,9 +131,11 @@ class Run:
             f.write(json.dumps(row) + "\n")
 
     def metrics(self) -> list[dict]:
+        """The logged rows, in order (of a pinned run: those up to its step)."""
         if not self.metrics_path.exists():
             return []
-        return [json.loads(line) for line in self.metrics_path.read_text().splitlines() if line.strip()]
+        rows = [json.loads(line) for line in self.metrics_path.read_text().splitlines() if line.strip()]
+        return rows if self.step is None else [r for r in rows if r.get("step", 0) <= self.step]
 
     # -------------------------------------------------------------------------- checkpoints
 
@@ -139,10 +149,16 @@ class Run:
         return self.checkpoint_dir.exists() and any(self.checkpoint_dir.iterdir())
 
     def _restore(self, manager, args):
-        """The latest checkpoint, or a RunError naming it when it cannot be read, with the previous one offered."""
+        """The latest (or pinned) checkpoint, or a RunError naming it when it cannot be read, with the previous one offered."""
         step = manager.latest_step()
         if step is None:
             raise RunError(f"no checkpoint in {self.checkpoint_dir}")
+        if self.step is not None:
+            kept = sorted(manager.all_steps())
+            if self.step not in kept:
+                raise RunError(f"{self.path}@{self.step}: no checkpoint at step {self.step} in {self.checkpoint_dir} "
+                               f"(kept: {', '.join(map(str, kept))})")
+            step = self.step
         try:
             return manager.restore(step, args=args)
         except Exception as e:  # orbax and tensorstore raise many kinds for a damaged checkpoint
@@ -163,6 +179,10 @@ class Run:
         import jax
         import orbax.checkpoint as ocp
 
+        if self.step is not None:
+            raise RunError(f"{self.path}@{self.step}: training resumes from a run's latest checkpoint; give the run "
+                           f"directory without @{self.step}")
+
         manager = manager or self.checkpoint_manager()
         abstract = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), state_like)
         try:
@@ -176,7 +196,7 @@ class Run:
             raise
 
     def load(self) -> tuple[TrainConfig, dict, Normaliser]:
-        """Configuration, parameters (of the latest checkpoint) and normaliser, for sampling and evaluation."""
+        """Configuration, parameters (of the latest or pinned checkpoint) and normaliser, for sampling and evaluation."""
         import orbax.checkpoint as ocp
 
         if not self.exists():

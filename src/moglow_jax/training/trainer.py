@@ -111,6 +111,9 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     """Train (or resume) a run; returns a summary. ``stop_after``: stop (and checkpoint) after this many
     steps of this call, as an interruption would."""
     run = Run(run_dir)
+    if run.step is not None:
+        raise TrainingError(f"{run_dir}: a run pinned at a step (@{run.step}) is read-only; train into the run "
+                            f"directory itself ({run.path})")
     primary = jax.process_index() == 0
     sampler, val_windows = _open_run(cfg, run, data_dir, resume)
     devices = jax.devices()
