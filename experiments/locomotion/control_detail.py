@@ -1,5 +1,6 @@
-"""Does the model step because of the controls' fine detail? Skating along real clips' own controls, along the
-same root smoothed, and along the clips' mean control (a smooth path at the clip's own speed and curvature).
+"""Does the model step because of the controls' fine detail? Skating and stance along real clips' own controls, along
+the same root smoothed, and along the clips' mean control (a smooth path at the clip's own speed and curvature),
+next to the captured motion's.
 
     python experiments/locomotion/control_detail.py --run outputs/locomotion-cpu/moglow --clips 4 --out detail.json
 
@@ -45,6 +46,10 @@ def main(argv=None) -> int:
         steady = integrate_controls(np.broadcast_to(ctrl.mean(0), ctrl.shape), root[0])
         x0 = np.broadcast_to(norm.poses(clip.features.pose_vectors()[: m.tau]).astype(np.float32), (3, m.tau, m.pose_dim))
         n = len(ctrl) - m.tau
+        captured = place_poses(clip.features.poses[m.tau :], root[m.tau :])
+        rows.append({"clip": clip.name, "style": clip.style, "controls": "captured motion",
+                     "skate_fraction": M.foot_skating(captured, cfg.fps, toes)["skate_fraction"],
+                     "stance_fraction": M.stance_fraction(captured, cfg.fps, toes)})
         for name, r in (("real", root), (f"root smoothed {args.smooth_s} s", smooth), ("mean control", steady)):
             u = np.broadcast_to(norm.controls(controls_from_root(r)).astype(np.float32), (3,) + ctrl.shape)
             z = jax.jit(lambda p, k, u, x0: spec.rollout(m, p, k, u, x0, 1.0, n))(params, jax.random.PRNGKey(0),
@@ -52,16 +57,19 @@ def main(argv=None) -> int:
             sk = []
             for sample in np.asarray(z, np.float64):
                 poses, _ = norm.joints_and_contacts(sample)
-                s = M.foot_skating(place_poses(poses, r[m.tau :]), cfg.fps, toes)
-                sk.append((s["skate_fraction"], s["contact_speed_ms"]))
+                world = place_poses(poses, r[m.tau :])
+                s = M.foot_skating(world, cfg.fps, toes)
+                sk.append((s["skate_fraction"], s["contact_speed_ms"], M.stance_fraction(world, cfg.fps, toes)))
             rows.append({"clip": clip.name, "style": clip.style, "controls": name,
                          "speed_ms": float(np.hypot(ctrl[:, 0], ctrl[:, 1]).mean() * cfg.fps),
-                         "skate_fraction": float(np.mean([a for a, _ in sk])),
-                         "contact_speed_ms": float(np.mean([b for _, b in sk]))})
+                         "skate_fraction": float(np.mean([a for a, _, _ in sk])),
+                         "contact_speed_ms": float(np.mean([b for _, b, _ in sk])),
+                         "stance_fraction": float(np.mean([c for _, _, c in sk]))})
             print(json.dumps(rows[-1]))
     kinds = dict.fromkeys(r["controls"] for r in rows)
-    mean = {v: float(np.mean([r["skate_fraction"] for r in rows if r["controls"] == v])) for v in kinds}
-    report({"run": args.run, "rows": rows, "mean_skate_fraction": mean}, args.out, shown=mean)
+    mean = {key: {v: float(np.mean([r[key] for r in rows if r["controls"] == v])) for v in kinds}
+            for key in ("skate_fraction", "stance_fraction")}
+    report({"run": args.run, "rows": rows, "mean": mean}, args.out, shown=mean)
     return 0
 
 
