@@ -2,6 +2,7 @@
 Gaussian, on the training gradient and a batch-1 rollout, timed call by call in one process (ABBA...).
 
     python benchmarks/flow_kit.py --preset demo --pairs 10 --out benchmarks/results/flow_kit_demo.json
+    python benchmarks/flow_kit.py --preset cpu --pairs 6 --out benchmarks/results/flow_kit_cpu.json
 
 Per configuration: the median time of the training gradient (``--batch`` windows of ``--frames`` predicted
 frames) and of a ``--sample-frames`` rollout at batch 1, and the median of the per-pair ratios to the affine,
@@ -21,6 +22,7 @@ CONFIGS = {
     "affine, normal": {},
     "spline (8 bins on [-4, 4]), normal": {"transformer": "spline", "spline_bins": 8, "spline_bound": 4.0},
     "affine, Student-t (df 3)": {"base": "student_t", "base_df": 3.0},
+    "affine, Student-t (df 10)": {"base": "student_t", "base_df": 10.0},
 }
 
 
