@@ -5,8 +5,9 @@
     python experiments/locomotion/training_curve.py experiments/locomotion/results/walking_curve_val.json \
         --out experiments/locomotion/training_curve_cpu.png
 
-Reads the JSON files ``walking_eval.py`` writes; rows of one temperature (``--temperature``, default 1.0) and of the
-same run (its name without ``@STEP``) make one line. Also prints the points as a Markdown table.
+Reads the JSON files ``walking_eval.py`` writes (``FILE:LABEL`` names the line its rows belong to: two runs of one
+name stay apart); rows of one temperature (``--temperature``, default 1.0) and of the same run (its name without
+``@STEP``, or the label) make one line. Also prints the points as a Markdown table.
 """
 
 from __future__ import annotations
@@ -26,14 +27,16 @@ PANELS = (("controls", "stance_fraction", "stance, validation controls"),
 
 
 def curve_points(files, temperature: float = 1.0) -> tuple[dict, dict]:
-    """``({run: [row, ...] sorted by step}, real)`` from walking_eval JSON files, rows at ``temperature`` only."""
+    """``({run: [row, ...] sorted by step}, real)`` from walking_eval JSON files (``FILE`` or ``FILE:LABEL``), rows at
+    ``temperature`` only."""
     runs, real = {}, {}
     for f in files:
-        result = json.loads(Path(f).read_text())
+        path, _, label = str(f).partition(":")
+        result = json.loads(Path(path).read_text())
         real = real or result["real"]
         for row in result["rows"]:
             if abs(row["temperature"] - temperature) < 1e-9:
-                runs.setdefault(row["run"].split("@")[0], {})[row["step"]] = row
+                runs.setdefault(label or row["run"].split("@")[0], {})[row["step"]] = row
     return {name: [rows[s] for s in sorted(rows)] for name, rows in runs.items()}, real
 
 
