@@ -206,6 +206,27 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     with Image.open(out / "sample.gif") as gif:
         assert gif.n_frames == 5  # --render-frames 10 at 20 fps, shown at 10 frames per second
     assert list(z["joints"][:2]) == ["Hips", "Spine"]  # joint names from the run's skeleton, not a copy
+    # The first tau = 10 frames are the run's saved start: frames of a real training walk, as the capture has them.
+    start = json.loads((run / "start.json").read_text())
+    from moglow_jax.data import dataset as D
+
+    assert "_walk_" in start["clip"]
+    clip = D.load_clips([f for f in D.split_files(data_dir, "train") if f.name == start["clip"]], Run(run).config().features)[0]
+    frames = slice(start["first_frame"], start["first_frame"] + 10)
+    np.testing.assert_allclose(start["pose_vectors"], clip.features.pose_vectors()[frames], atol=1e-9)
+    np.testing.assert_allclose(z["local_poses"][:, :10], np.broadcast_to(clip.features.poses[frames], (2, 10, 21, 3)), atol=1e-5)
+    assert start["clip"] in json.loads((out / "summary.json").read_text())["start"]
+    # --start mean: ten copies of one pose (the mean); a run saved without start.json starts there and says so.
+    assert cli.main(["sample", "--run", str(run), "--out", str(tmp_path / "m"), "--frames", "20", "--render-frames", "0",
+                     "--start", "mean"]) == 0
+    mean = np.load(tmp_path / "m" / "samples.npz")["local_poses"][0, :10]
+    np.testing.assert_allclose(mean, np.broadcast_to(mean[:1], mean.shape), atol=1e-9)
+    assert np.abs(mean - clip.features.poses[frames]).max() > 0.01
+    (run / "start.json").rename(run / "start.saved")
+    assert cli.main(["sample", "--run", str(run), "--out", str(tmp_path / "m"), "--frames", "20", "--render-frames", "0"]) == 0
+    assert "no start.json" in json.loads((tmp_path / "m" / "summary.json").read_text())["start"]
+    np.testing.assert_allclose(np.load(tmp_path / "m" / "samples.npz")["local_poses"][0, :10], mean, atol=1e-9)
+    (run / "start.saved").rename(run / "start.json")
     assert cli.main(["sample", "--run", str(run), "--out", str(out), "--temperature", "-1"]) == 2
     # BVH out: one file per sample on the capture's rig at its 30 fps; `export` turns the npz into the same files.
     bvh_out = tmp_path / "bvh"
@@ -228,7 +249,6 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     assert summary["foot_locking"][0]["bone_stretch_max"] < 1e-6 and summary["foot_locking"][0]["root_shift_max_m"] <= 0.05 + 1e-9
     assert cli.main(["export", "--npz", str(bvh_out / "samples.npz"), "--out", str(tmp_path / "raw"), "--no-foot-locking"]) == 0
     from moglow_jax.data.features import resample
-    from moglow_jax.runs import Run
     from moglow_jax.synthesis.inverse_kinematics import pose_positions
 
     rig = Run(run).rig()

@@ -48,7 +48,7 @@ def cmd_sample(args) -> int:
 
     out = generate(args.run, args.out, args.path, args.frames, args.temperature, args.samples, args.seed, args.speed,
                    args.csv, args.render_frames, args.style, bvh=args.bvh, bvh_fps=args.bvh_fps,
-                   foot_locking=not args.no_foot_locking)
+                   foot_locking=not args.no_foot_locking, start=args.start)
     print(json.dumps(out, indent=2))
     return 0
 
@@ -195,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-foot-locking", action="store_true",
                    help="render and export the raw samples; by default each foot is pinned while in contact "
                         "(samples.npz keeps both: world_positions and world_positions_locked)")
+    s.add_argument("--start", choices=("walk", "mean"), default="walk",
+                   help="the first tau frames: walk (default: real walking from the training data, saved with the run "
+                        "as start.json) or mean (the mean pose)")
     s.set_defaults(func=cmd_sample)
 
     x = sub.add_parser("export", help="turn a samples.npz written by `sample` into BVH files")
@@ -230,8 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--path-frames", type=int, default=400, help="frames per sample along each path (default 400)")
     e.add_argument("--rollout-frames", type=int, default=10_000,
                    help="frames of one long rollout per path and speed (non-finite frames, poses outside the data; 0: none)")
-    e.add_argument("--start", choices=("mean", "real"), default="mean",
-                   help="start each path from the mean pose (default) or from a real clip's first frames")
+    e.add_argument("--start", choices=("real", "mean"), default="real",
+                   help="start each path from a real clip's first frames (default; as `sample` starts from a real walk) "
+                        "or from the mean pose")
     e.add_argument("--judge", default=None,
                    help="a style judge's folder (`moglow-jax judge`): also score style-conditioned runs' style control")
     e.set_defaults(func=cmd_evaluate)

@@ -83,7 +83,7 @@ def _starts(cfg, normaliser, clips, content: str, count: int, start: str) -> np.
 
 def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), speeds=None, frames: int = 400,
                    samples: int = 3, temperature: float = 1.0, seed: int = 0, rollout_frames: int = 10_000,
-                   data_dir=None, split: str = "test", start: str = "mean", lock: bool = True,
+                   data_dir=None, split: str = "test", start: str = "real", lock: bool = True,
                    max_clips: int = 0) -> dict:
     """Score ``runs`` along paths; writes ``paths.json`` and ``paths.md`` to ``out_dir`` and returns the summary.
 

@@ -6,6 +6,7 @@ Layout::
     run_dir/normaliser.json     feature means and standard deviations (sampling and evaluation use them)
     run_dir/skeleton.json       the pose's joint names (pose-vector order) and each joint's parent index
     run_dir/rig.json            the capture's BVH rig (hierarchy, channels, units), for BVH output
+    run_dir/start.json          where sampling starts: ``tau`` frames of a real training walk (pose vectors)
     run_dir/metrics.jsonl       one JSON object per logged step or validation
     run_dir/curves.png          training and validation curves
     run_dir/checkpoints/<step>  orbax checkpoints (written atomically; the last ``keep_checkpoints`` kept)
@@ -32,6 +33,7 @@ from .config import TrainConfig
 CONFIG_FILE = "config.json"
 NORMALISER_FILE = "normaliser.json"
 SKELETON_FILE = "skeleton.json"
+START_FILE = "start.json"
 METRICS_FILE = "metrics.jsonl"
 CURVES_FILE = "curves.png"
 CHECKPOINTS = "checkpoints"
@@ -87,12 +89,17 @@ class Run:
     def exists(self) -> bool:
         return (self.path / CONFIG_FILE).exists()
 
-    def create(self, cfg: TrainConfig, normaliser: Normaliser, joints, parents, rig: Rig | None = None) -> None:
-        """Write the configuration, normaliser, skeleton and (if not already there) the rig."""
+    def create(self, cfg: TrainConfig, normaliser: Normaliser, joints, parents, rig: Rig | None = None,
+               start: dict | None = None) -> None:
+        """Write the configuration, normaliser, skeleton, sampling start (``{"clip", "first_frame", "pose_vectors"}``)
+        and (if not already there) the rig."""
         self.path.mkdir(parents=True, exist_ok=True)
         cfg.save(self.path / CONFIG_FILE)
         write_json(self.path / NORMALISER_FILE, normaliser.to_dict())
         self.save_skeleton(joints, parents)
+        if start is not None:
+            write_json(self.path / START_FILE, {"clip": start["clip"], "first_frame": int(start["first_frame"]),
+                                                "pose_vectors": np.asarray(start["pose_vectors"]).tolist()})
         if rig is not None and not (self.path / RIG_FILE).exists():
             rig.save(self.path)
 
@@ -123,6 +130,14 @@ class Run:
 
     def rig(self) -> Rig:
         return load_rig(self.path)
+
+    def start(self) -> dict | None:
+        """The sampling start saved at training (``pose_vectors`` as an array ``(tau, D)``), or None for a run saved
+        before runs kept one (sampling then starts from the mean pose)."""
+        if not (self.path / START_FILE).exists():
+            return None
+        d = _read_json(self.path / START_FILE, "the sampling start")
+        return {**d, "pose_vectors": np.asarray(d["pose_vectors"], np.float64)}
 
     # ------------------------------------------------------------------------------ metrics
 

@@ -1,8 +1,11 @@
 """Generate motion from a trained run along a control path, and write it out (npz, GIF/MP4, PNG, BVH).
 
-Autoregressive models (MoGlow, the LSTM baselines): the first ``tau`` frames are the mean pose (zeros in
-normalised units) standing at the path's start, with the path's first controls; the recurrent state starts at
-zero. The fixed-length model samples consecutive windows from the controls alone (``sample_long``).
+Autoregressive models (MoGlow, the LSTM baselines): the first ``tau`` frames are the start, placed at the path's
+start with the path's first controls: by default ``tau`` frames of a real training walk saved with the run
+(``start.json``; a model seeded with real walking steps from the first frame, where the mean pose, a figure that
+never occurs in walking, takes seconds to settle into a gait), or the mean pose (``start="mean"``, and runs saved
+without a start); the recurrent state starts at zero. The fixed-length model samples consecutive windows from the
+controls alone (``sample_long``).
 """
 
 from __future__ import annotations
@@ -23,14 +26,15 @@ from .styles import style_vector
 
 
 def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int,
-                   style=None) -> tuple[np.ndarray, np.ndarray | None]:
+                   style=None, start_poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units), and the
     sampled foot contacts ``(samples, F, 4)`` in {0, 1} (``None`` for a model without them).
 
     ``style`` (style-conditioned runs): a request for :func:`.styles.style_vector` (``elderly``,
     ``elderly=0.5,youthful=0.5``; None: ``normal``), or a ``(7,)`` vector of weights.
 
-    Autoregressive models: frames ``0 .. tau-1`` are the initial state; the model generates the rest.
+    Autoregressive models: frames ``0 .. tau-1`` are the initial state, ``start_poses`` ``(tau, D)`` (pose vectors in
+    the data's units, as in ``start.json``) or the mean pose (None); the model generates the rest.
     """
     m, spec = cfg.model, registry.spec(cfg.model_type)
     f = controls_world.shape[0]
@@ -42,7 +46,14 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
         n = f - m.tau - m.lookahead
         if n < 1:
             raise ValueError(f"need more than tau + lookahead = {m.tau + m.lookahead} frames of controls, got {f}")
-        x0 = jnp.zeros((num_samples, m.tau, m.pose_dim), jnp.float32)
+        if start_poses is None:
+            x0 = np.zeros((num_samples, m.tau, m.pose_dim), np.float32)
+        else:
+            start_poses = np.asarray(start_poses)
+            if start_poses.ndim != 2 or start_poses.shape[0] != m.tau:
+                raise ValueError(f"start poses: expected ({m.tau}, pose features) for tau = {m.tau}, got shape "
+                                 f"{start_poses.shape}")
+            x0 = np.broadcast_to(normaliser.poses(start_poses).astype(np.float32), (num_samples, m.tau, m.pose_dim))
         g = None
         if m.global_dim:
             vector = style_vector(style) if style is None or isinstance(style, str) else np.asarray(style, np.float32)
@@ -51,8 +62,8 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
                                  f"{list(STYLES)}), got a vector of shape {vector.shape}")
             g = np.repeat(vector[None], num_samples, axis=0)
         rollout = jax.jit(lambda p, k, c, x0, g: spec.rollout(m, p, k, c, x0, temperature, n, g))
-        z = np.asarray(rollout(params, key, jnp.asarray(c), x0, g))
-        x = np.concatenate([np.zeros((num_samples, m.tau, m.pose_dim), np.float32), z], axis=1)[:, :f]
+        z = np.asarray(rollout(params, key, jnp.asarray(c), jnp.asarray(x0), g))
+        x = np.concatenate([x0, z], axis=1)[:, :f]
     return normaliser.joints_and_contacts(x.astype(np.float64))
 
 
@@ -68,19 +79,32 @@ def lock_samples(world: np.ndarray, joints, fps: float, contacts: np.ndarray | N
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
              render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None,
-             foot_locking: bool = True) -> dict:
+             foot_locking: bool = True, start: str = "walk") -> dict:
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
     ``bvh_fps`` (default the capture's rate). ``foot_locking``: the renders and BVH files show the foot-locked
-    motion (``world_positions_locked`` in ``samples.npz``; the raw samples are ``world_positions``)."""
+    motion (``world_positions_locked`` in ``samples.npz``; the raw samples are ``world_positions``). ``start``:
+    ``walk`` (the run's real walking start, ``start.json``) or ``mean`` (the mean pose); a run saved without a
+    start starts from the mean pose, and the summary says which was used."""
+    if start not in ("walk", "mean"):
+        raise ValueError(f"start must be 'walk' or 'mean', got {start!r}")
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
+    saved = run.start() if start == "walk" and registry.spec(cfg.model_type).autoregressive else None
+    if saved is not None and saved["pose_vectors"].shape[0] != cfg.model.tau:
+        raise ValueError(f"{run.path / 'start.json'}: {saved['pose_vectors'].shape[0]} frames, the model needs tau = "
+                         f"{cfg.model.tau}")
+    started = ("the mean pose" if saved is None else f"{saved['clip']}, frames {saved['first_frame']}-"
+               f"{saved['first_frame'] + len(saved['pose_vectors']) - 1}")
+    if start == "walk" and saved is None and registry.spec(cfg.model_type).autoregressive:
+        started += f" ({run.path} has no start.json: trained before runs kept a walking start)"
     rig = run.rig() if bvh else None  # before sampling: a run without a rig fails at once
     joints, parents = run.skeleton()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     total = num_frames + registry.spec(cfg.model_type).context_frames(cfg.model)
     root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file, cfg.root_sigma_s, cfg.heading_sigma_s)
-    poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style)
+    poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style,
+                                     None if saved is None else saved["pose_vectors"])
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
     if contacts is not None:
@@ -96,7 +120,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
                                                                    cfg.fps, max_frames=render_frames, footprints=feet)
     files.append(render.render_still(shown[0], parents, root[:, :2], out_dir / "sample.png", footprints=feet))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
-               "samples": num_samples, "path": csv_file or path, "temperature": temperature,
+               "samples": num_samples, "path": csv_file or path, "temperature": temperature, "start": started,
                "foot_locking": locking}
     if rig is not None:
         from .bvh_export import export_samples

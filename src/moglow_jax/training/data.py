@@ -17,8 +17,26 @@ def without_styles(files: list, styles: tuple[str, ...]) -> list:
     return [f for f in files if D.NAME_PATTERN.search(f.name) is None or D.labels(f)["style"] not in styles]
 
 
+def walking_start(clips: list, frames: int) -> dict:
+    """Where sampling starts: ``frames`` consecutive frames of real walking from the training clips (unaugmented).
+
+    The longest ``walk`` clip, preferring the ``normal`` style (any clip when none is labelled ``walk``), taken from
+    its middle, where the gait is steady. Returns ``{"clip", "first_frame", "pose_vectors" (frames, D)}`` in the
+    data's units (metres, contacts in {0, 1}), the pose vectors the model is trained on before normalisation.
+    """
+    pool = [c for c in clips if c.augmentation == "none" and c.features.num_frames >= frames]
+    if not pool:
+        raise ValueError(f"no training clip has the {frames} frames a sampling start needs")
+    walks = [c for c in pool if c.content == "walk"] or pool
+    clip = max(walks, key=lambda c: (c.style == "normal", c.features.num_frames, c.name))
+    first = (clip.features.num_frames - frames) // 2
+    return {"clip": clip.name, "first_frame": int(first),
+            "pose_vectors": clip.features.pose_vectors()[first : first + frames].astype(np.float64)}
+
+
 def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | None = None):
-    """Training sampler (this process's shard), validation windows and the normaliser."""
+    """Training sampler (this process's shard), validation windows, the normaliser and the sampling start
+    (:func:`walking_start`, autoregressive models; else None)."""
     settings = cfg.features
     train_files = without_styles(D.split_files(data_dir, "train"), cfg.held_out)
     train = D.load_clips(D.spread(train_files, cfg.max_clips), settings)
@@ -26,13 +44,14 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     if cfg.max_clips:  # a strided subset of the validation files, about a quarter as many as the training clips
         val_files = val_files[:: max(1, len(val_files) // max(1, cfg.max_clips // 4))]
     val = D.load_clips(val_files, settings)
+    spec = registry.spec(cfg.model_type)
+    start = walking_start(train, cfg.model.tau) if spec.autoregressive else None
     train = D.augment(train, cfg.mirror, cfg.reverse)
     normaliser = normaliser or D.Normaliser.fit(train, drop_constant=cfg.constant_features == "drop")
     if normaliser.feature_dim != cfg.model.pose_dim:
         dropped = f" ({int(normaliser.constant.sum())} constant features dropped)" if normaliser.drop_constant else ""
         raise ValueError(f"the data have {normaliser.feature_dim} pose features per frame{dropped} but the model's "
                          f"pose_dim is {cfg.model.pose_dim}: --set pose_dim={normaliser.feature_dim}")
-    spec = registry.spec(cfg.model_type)
     multiple = spec.frame_multiple(cfg.model)
     if cfg.window_frames % multiple:
         raise ValueError(f"window_frames={cfg.window_frames} must be a multiple of {multiple} for {cfg.model_type}")
@@ -42,7 +61,7 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     val_windows = D.all_windows(val, normaliser, window)
     n = min(cfg.val_windows, len(val_windows["poses"]))
     val_windows = {k: v[:n] for k, v in val_windows.items()}
-    return sampler, val_windows, normaliser
+    return sampler, val_windows, normaliser, start
 
 
 def model_batch(cfg: TrainConfig, raw: dict) -> dict:

@@ -44,10 +44,10 @@ def _open_run(cfg: TrainConfig, run: Run, data_dir, resume: bool):
         normaliser = run.normaliser()
     elif run.has_checkpoints():
         raise TrainingError(f"{run.path} already holds checkpoints: pass --resume to continue, or choose a new --run")
-    sampler, val_windows, normaliser = prepare_data(cfg, data_dir, normaliser)
+    sampler, val_windows, normaliser, start = prepare_data(cfg, data_dir, normaliser)
     if jax.process_index() == 0:
         rig = capture_rig(D.split_files(data_dir, "train")[0])
-        run.create(cfg, normaliser, rig.pose_joints, rig.pose_parents(), rig)
+        run.create(cfg, normaliser, rig.pose_joints, rig.pose_parents(), rig, start)
     return sampler, val_windows
 
 
