@@ -50,9 +50,10 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
             x0 = np.zeros((num_samples, m.tau, m.pose_dim), np.float32)
         else:
             start_poses = np.asarray(start_poses)
-            if start_poses.ndim != 2 or start_poses.shape[0] != m.tau:
-                raise ValueError(f"start poses: expected ({m.tau}, pose features) for tau = {m.tau}, got shape "
-                                 f"{start_poses.shape}")
+            expected = (m.tau, np.shape(normaliser.pose_mean)[-1])
+            if start_poses.shape != expected:
+                raise ValueError(f"start poses (a run's start.json): expected shape {expected} (tau frames of pose "
+                                 f"vectors), got {start_poses.shape}")
             x0 = np.broadcast_to(normaliser.poses(start_poses).astype(np.float32), (num_samples, m.tau, m.pose_dim))
         g = None
         if m.global_dim:
@@ -89,14 +90,15 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
         raise ValueError(f"start must be 'walk' or 'mean', got {start!r}")
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
-    saved = run.start() if start == "walk" and registry.spec(cfg.model_type).autoregressive else None
-    if saved is not None and saved["pose_vectors"].shape[0] != cfg.model.tau:
-        raise ValueError(f"{run.path / 'start.json'}: {saved['pose_vectors'].shape[0]} frames, the model needs tau = "
-                         f"{cfg.model.tau}")
-    started = ("the mean pose" if saved is None else f"{saved['clip']}, frames {saved['first_frame']}-"
-               f"{saved['first_frame'] + len(saved['pose_vectors']) - 1}")
-    if start == "walk" and saved is None and registry.spec(cfg.model_type).autoregressive:
-        started += f" ({run.path} has no start.json: trained before runs kept a walking start)"
+    autoregressive = registry.spec(cfg.model_type).autoregressive
+    saved = run.start() if start == "walk" and autoregressive else None
+    if not autoregressive:
+        started = None  # the fixed-length model samples windows from the controls alone
+    elif saved is not None:
+        started = f"{saved['clip']}, frames {saved['first_frame']}-{saved['first_frame'] + len(saved['pose_vectors']) - 1}"
+    else:
+        started = "the mean pose" + (f" ({run.path} has no start.json: trained before runs kept a walking start)"
+                                     if start == "walk" else "")
     rig = run.rig() if bvh else None  # before sampling: a run without a rig fails at once
     joints, parents = run.skeleton()
     out_dir = Path(out_dir)
