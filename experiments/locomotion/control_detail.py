@@ -58,13 +58,11 @@ def main(argv=None) -> int:
             for sample in np.asarray(z, np.float64):
                 poses, _ = norm.joints_and_contacts(sample)
                 world = place_poses(poses, r[m.tau :])
-                s = M.foot_skating(world, cfg.fps, toes)
-                sk.append((s["skate_fraction"], s["contact_speed_ms"], M.stance_fraction(world, cfg.fps, toes)))
+                sk.append({**M.foot_skating(world, cfg.fps, toes), "stance_fraction": M.stance_fraction(world, cfg.fps, toes)})
             rows.append({"clip": clip.name, "style": clip.style, "controls": name,
                          "speed_ms": float(np.hypot(ctrl[:, 0], ctrl[:, 1]).mean() * cfg.fps),
-                         "skate_fraction": float(np.mean([a for a, _, _ in sk])),
-                         "contact_speed_ms": float(np.mean([b for _, b, _ in sk])),
-                         "stance_fraction": float(np.mean([c for _, _, c in sk]))})
+                         **{k: float(np.mean([one[k] for one in sk]))
+                            for k in ("skate_fraction", "contact_speed_ms", "stance_fraction")}})
             print(json.dumps(rows[-1]))
     kinds = dict.fromkeys(r["controls"] for r in rows)
     mean = {key: {v: float(np.mean([r[key] for r in rows if r["controls"] == v])) for v in kinds}

@@ -194,10 +194,6 @@ class Run:
         import jax
         import orbax.checkpoint as ocp
 
-        if self.step is not None:
-            raise RunError(f"{self.path}@{self.step}: training resumes from a run's latest checkpoint; give the run "
-                           f"directory without @{self.step}")
-
         manager = manager or self.checkpoint_manager()
         abstract = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), state_like)
         try:
