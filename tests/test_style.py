@@ -14,8 +14,11 @@ import pytest
 
 from moglow_jax import cli
 from moglow_jax.data.dataset import STYLES
+from moglow_jax.evaluation.style_eval import _styles_rollout
 from moglow_jax.models import moglow as mg
+from moglow_jax.runs import Run
 from moglow_jax.runs.config import TrainConfig
+from moglow_jax.synthesis import paths as P
 from moglow_jax.synthesis.styles import blend, style_vector
 
 from .conftest import x64_context
@@ -88,6 +91,16 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert set(style["per_style"]) == set(STYLES) and style["real"]["clips"] >= 1
         for r in style["per_style"].values():
             assert 0.0 <= r["sample_accuracy_paths"] <= 1.0
+        # The path samples start, for every request alike, from the run's saved walk, as `sample` does.
+        saved = Run(run).start()
+        assert style["path_start"].startswith(f"walk ({saved['clip']}")
+        cfg, params, normaliser = Run(run).load()
+        controls = P.make_path("straight", 30, cfg.fps, 1.2, None, cfg.root_sigma_s, cfg.heading_sigma_s)[1]
+        poses = _styles_rollout(cfg, params, 1, 1.0, 0, saved["pose_vectors"])(normaliser, controls)
+        first = normaliser.joints_and_contacts(normaliser.poses(saved["pose_vectors"]))[0]
+        assert poses.shape[0] == len(STYLES)
+        np.testing.assert_allclose(poses[:, : cfg.model.tau], np.broadcast_to(first, poses[:, : cfg.model.tau].shape),
+                                   atol=1e-5)  # float32 normalisation round trip
         assert "| elderly |" in (out / "style" / "style.md").read_text()
         assert cli.main(base + ["--judge", str(tmp_path / "nowhere")]) == 2
         assert "is not a style judge" in capsys.readouterr().err

@@ -39,6 +39,8 @@ def main(argv=None) -> int:
     ap.add_argument("--blend", nargs=2, default=["elderly", "youthful"], metavar=("A", "B"))
     ap.add_argument("--blend-steps", type=int, default=6)
     ap.add_argument("--temperature", type=float, default=1.0)
+    ap.add_argument("--start", choices=("walk", "mean"), default="walk",
+                    help="every request starts from the run's saved walk (start.json; as `moglow-jax sample`) or the mean pose")
     args = ap.parse_args(argv)
     import matplotlib
 
@@ -48,12 +50,16 @@ def main(argv=None) -> int:
     cfg, params, normaliser = load_params(args.run)
     judge = StyleJudge.load(args.judge)
     m = cfg.model
-    _, parents = Run(args.run).skeleton()
+    run = Run(args.run)
+    _, parents = run.skeleton()
+    saved = run.start() if args.start == "walk" else None
+    start_poses = None if saved is None else saved["pose_vectors"]
     root, controls = P.make_path("straight", args.frames + m.tau, cfg.fps, SPEEDS["walk"], None, cfg.root_sigma_s,
                                  cfg.heading_sigma_s)
 
     def judged(request):
-        poses, _ = generate_poses(cfg, params, normaliser, controls, args.samples, args.temperature, 0, request)
+        poses, _ = generate_poses(cfg, params, normaliser, controls, args.samples, args.temperature, 0, request,
+                                  start_poses)
         probs = [judge.probabilities(p[m.tau :], controls[m.tau : len(p)])[0] for p in poses]
         return poses, np.mean(probs, axis=0)
 
@@ -96,7 +102,8 @@ def main(argv=None) -> int:
     plt.close(fig)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {"command": " ".join(["python", *sys.argv]), "commit": commit, "run": args.run, "judge": args.judge,
-              "samples": args.samples, "temperature": args.temperature, "side_by_side_probabilities": side,
+              "samples": args.samples, "temperature": args.temperature,
+              "start": "mean" if saved is None else f"walk ({saved['clip']}, frame {saved['first_frame']})", "side_by_side_probabilities": side,
               "blend": {"from": a, "to": b, "rows": [{"share_of_b": t, "probabilities": p.tolist()} for t, p in rows]},
               "styles": list(STYLES)}
     (out / "style_figure.json").write_text(json.dumps(result, indent=1))

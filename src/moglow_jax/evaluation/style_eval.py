@@ -4,6 +4,11 @@ For every style-conditioned run, per requested style: the judge's accuracy on th
 ceiling), on samples along those clips' own controls asked for the clip's style, and on samples along synthetic
 paths asked for each style; the ratio sample / real (target: at least 0.8 for every style); and the motion
 metrics of the samples, per style. Writes ``style.json`` and ``style.md``.
+
+Samples along a clip's controls start from the clip's own first frames (as the split evaluation does). Samples along
+the synthetic paths start, for every requested style alike, from the run's saved walking start (``start="walk"``,
+what ``moglow-jax sample`` starts from; a ``normal`` walk, so it tests whether the request changes the style) or
+from the mean pose (``start="mean"``); a run saved without a start starts from the mean pose and says so.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import numpy as np
 from ..data import dataset as D
 from ..data.features import place_poses
 from ..models import registry
-from ..runs.run_dir import load_params
+from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
 from .evaluate import _generate, motion_metrics
 from .paths import SPEEDS
@@ -34,10 +39,10 @@ def _accuracy(judged: dict, style: str) -> float:
     return judged["per_style_accuracy"].get(style, float("nan"))
 
 
-def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int):
+def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, start_poses: np.ndarray | None = None):
     """``rollout(normaliser, controls (F, 3)) -> local poses (7 * samples, F, J, 3)``: every style's samples along
-    one path in one batch, from the mean pose (style ``i``'s samples first at ``i * samples``), compiled once for
-    every path of the same length."""
+    one path in one batch, from ``start_poses`` ``(tau, D)`` (pose vectors in the data's units) or the mean pose
+    (None) (style ``i``'s samples first at ``i * samples``), compiled once for every path of the same length."""
     import jax
     import jax.numpy as jnp
 
@@ -47,10 +52,12 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int):
 
     def rollout(normaliser, controls):
         c = np.broadcast_to(normaliser.controls(controls).astype(np.float32), (len(g),) + controls.shape)
-        x0 = jnp.zeros((len(g), m.tau, m.pose_dim), jnp.float32)
+        first = (np.zeros((m.tau, m.pose_dim), np.float32) if start_poses is None
+                 else normaliser.poses(start_poses).astype(np.float32))
+        x0 = np.broadcast_to(first, (len(g), m.tau, m.pose_dim))
         n = len(controls) - m.tau - m.lookahead
-        x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), x0, n))
-        x = np.concatenate([np.zeros((len(g), m.tau, m.pose_dim), np.float32), x], axis=1)
+        x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), jnp.asarray(x0), n))
+        x = np.concatenate([x0, x], axis=1)
         return normaliser.joints_and_contacts(x.astype(np.float64))[0]
 
     return rollout
@@ -58,8 +65,11 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int):
 
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
                    seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
-                   path_frames: int = 200) -> dict:
-    """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``."""
+                   path_frames: int = 200, start: str = "walk") -> dict:
+    """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``walk`` or
+    ``mean``): where the path samples start (the module's docstring)."""
+    if start not in ("walk", "mean"):
+        raise ValueError(f"evaluate_style: start must be 'walk' or 'mean', got {start!r}")
     judge = StyleJudge.load(judge_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -87,7 +97,9 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         for c, (poses, _) in zip(clips, generated):
             worlds[c.style] += [place_poses(p, c.features.root[m.tau :]) for p in poses]
         along_paths = {}
-        rollout = _styles_rollout(cfg, params, samples, temperature, seed)
+        saved = Run(run).start() if start == "walk" else None
+        path_start = "mean" if saved is None else f"walk ({saved['clip']}, frame {saved['first_frame']})"
+        rollout = _styles_rollout(cfg, params, samples, temperature, seed, None if saved is None else saved["pose_vectors"])
         for route in path_names:
             root, controls = P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, SPEEDS["walk"], None,
                                          cfg.root_sigma_s, cfg.heading_sigma_s)
@@ -108,7 +120,7 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
             }
         met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
         row = {"run": Path(run).name, "split": split, "samples": samples, "temperature": temperature,
-               "clips": len(clips), "judge": str(judge_dir), "real": real, "along_controls": along_controls,
+               "clips": len(clips), "judge": str(judge_dir), "path_start": path_start, "real": real, "along_controls": along_controls,
                "along_paths": along_paths, "per_style": per_style, "target_ratio": TARGET_RATIO, "target_met": met}
         rows.append(row)
         print(json.dumps({"run": row["run"], "real": real["accuracy"], "controls": along_controls["accuracy"],
@@ -123,7 +135,7 @@ def style_table(rows: list[dict]) -> str:
     lines = []
     for row in rows:
         lines += [f"### {row['run']} ({row['split']} split, {row['clips']} clips, {row['samples']} samples each, "
-                  f"temperature {row['temperature']})", "",
+                  f"temperature {row['temperature']}; paths from {row.get('path_start', 'mean')})", "",
                   "| style | judge on real | on samples, clips' controls | on samples, paths | ratio (controls / paths) "
                   "| skating | stance | jerk |", "|---|---|---|---|---|---|---|---|"]
         for style, r in row["per_style"].items():
