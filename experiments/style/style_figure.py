@@ -101,9 +101,10 @@ def main(argv=None) -> int:
     fig.savefig(out / "style_blend.png", dpi=90)
     plt.close(fig)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    start = "mean" if saved is None else f"walk ({saved['clip']}, frame {saved['first_frame']})"
     result = {"command": " ".join(["python", *sys.argv]), "commit": commit, "run": args.run, "judge": args.judge,
               "samples": args.samples, "temperature": args.temperature,
-              "start": "mean" if saved is None else f"walk ({saved['clip']}, frame {saved['first_frame']})", "side_by_side_probabilities": side,
+              "start": start, "side_by_side_probabilities": side,
               "blend": {"from": a, "to": b, "rows": [{"share_of_b": t, "probabilities": p.tolist()} for t, p in rows]},
               "styles": list(STYLES)}
     (out / "style_figure.json").write_text(json.dumps(result, indent=1))

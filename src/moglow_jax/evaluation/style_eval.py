@@ -120,7 +120,8 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
             }
         met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
         row = {"run": Path(run).name, "split": split, "samples": samples, "temperature": temperature,
-               "clips": len(clips), "judge": str(judge_dir), "path_start": path_start, "real": real, "along_controls": along_controls,
+               "clips": len(clips), "judge": str(judge_dir), "path_start": path_start, "real": real,
+               "along_controls": along_controls,
                "along_paths": along_paths, "per_style": per_style, "target_ratio": TARGET_RATIO, "target_met": met}
         rows.append(row)
         print(json.dumps({"run": row["run"], "real": real["accuracy"], "controls": along_controls["accuracy"],
