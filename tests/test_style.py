@@ -112,3 +112,27 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--style", "grumpy"]) == 2
     finally:
         os.environ.pop("MOGLOW_CACHE", None)
+
+
+@pytest.mark.parametrize("controls", [True, False])
+def test_a_poses_only_judge_ignores_the_control_and_a_full_judge_reads_it(controls, tmp_path):
+    from moglow_jax.evaluation.style_judge import JudgeConfig, JudgeNet, StyleJudge
+
+    cfg = JudgeConfig(window=8, hidden=4, controls=controls)
+    joints = ["Hips", "Foot_L"]
+    width = 3 * len(joints) + (3 if controls else 0)
+    params = JudgeNet(cfg.hidden).init(jax.random.PRNGKey(0), jnp.zeros((1, cfg.window, width), jnp.float32))
+    judge = StyleJudge(cfg, params, np.zeros(width), np.ones(width), joints)
+    judge.save(tmp_path)
+    judge = StyleJudge.load(tmp_path)
+    rng = np.random.default_rng(7)
+    poses, controls_a = rng.normal(size=(20, 2, 3)), rng.normal(size=(20, 3))
+    controls_b = controls_a + rng.normal(size=(20, 3))
+    a, b = judge.probabilities(poses, controls_a)[0], judge.probabilities(poses, controls_b)[0]
+    np.testing.assert_allclose(a.sum(), 1.0, rtol=1e-5)
+    if controls:
+        assert np.abs(a - b).max() > 1e-4
+    else:
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="2 joints"):
+        judge.probabilities(rng.normal(size=(20, 3, 3)), controls_a)

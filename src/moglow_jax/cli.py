@@ -95,8 +95,8 @@ def cmd_export(args) -> int:
 def cmd_judge(args) -> int:
     from .evaluation.style_judge import JudgeConfig, train_judge
 
-    report = train_judge(args.out, args.data, JudgeConfig(steps=args.steps, seed=args.seed), args.max_clips,
-                         progress=not args.quiet)
+    cfg = JudgeConfig(steps=args.steps, seed=args.seed, controls=not args.poses_only)
+    report = train_judge(args.out, args.data, cfg, args.max_clips, progress=not args.quiet)
     print(json.dumps({"out": args.out, "chosen_step": report["chosen_step"], "val_accuracy": report["val"]["accuracy"],
                       "test_accuracy": (report["test"] or {}).get("accuracy")}, indent=2))
     return 0
@@ -247,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--steps", type=int, default=3000)
     j.add_argument("--max-clips", type=int, default=0, help="limit the training clips (0: all)")
     j.add_argument("--seed", type=int, default=0)
+    j.add_argument("--poses-only", action="store_true",
+                   help="read the poses alone, not the control beside them (along a drawn path the control is the "
+                        "path's, whatever style was asked for)")
     j.add_argument("--quiet", action="store_true")
     j.set_defaults(func=cmd_judge)
 

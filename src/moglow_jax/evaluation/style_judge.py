@@ -2,13 +2,15 @@
 
 Researchers judge style control by the recognition accuracy of a classifier trained on real motion, on generated
 motion next to real. The judge reads what every model produces, whatever its features: per frame the local joint
-positions (metres, in the frame of the smoothed root, ``(J, 3)``) and the control (forward and lateral
-displacement in metres per frame, heading change in radians per frame), over windows of ``window`` frames (2 s at
-20 fps). Each window's joint positions are taken about their mean over the window: the capture's seven styles
-were performed by three people, whose body proportions would otherwise identify a group of styles without any
-motion being read. A non-causal temporal convolution (three width-5 layers, dilations 1, 2, 4, ReLU), averaged over the
-window, then one linear head per label. A clip's probabilities are the mean of its windows' (stride
-``window // 4``).
+positions (metres, in the frame of the smoothed root, ``(J, 3)``) and, unless ``controls=False``, the control
+(forward and lateral displacement in metres per frame, heading change in radians per frame), over windows of
+``window`` frames (2 s at 20 fps). A judge of the poses alone reads style only from how the body moves: along a
+path a user draws, the control (the path's speed and turns) is the same whatever style was asked for, so a judge
+that reads the control also reads the path. Each window's joint positions are taken about their mean over the
+window: the capture's seven styles were performed by three people, whose body proportions would otherwise identify
+a group of styles without any motion being read. A non-causal temporal convolution (three width-5 layers, dilations
+1, 2, 4, ReLU), averaged over the window, then one linear head per label. A clip's probabilities are the mean of
+its windows' (stride ``window // 4``).
 
 Trained on the train split (each clip and its mirror image), the checkpoint with the best validation accuracy
 kept; its test accuracy and confusion matrix (rows: true style, columns: judged) are in ``report.json``. Saved in
@@ -47,6 +49,7 @@ class JudgeConfig:
     learning_rate: float = 1e-3
     val_every: int = 250
     seed: int = 0
+    controls: bool = True  # read the control beside the poses (False: the poses alone)
 
 
 class JudgeNet(nn.Module):
@@ -62,28 +65,31 @@ class JudgeNet(nn.Module):
         return nn.Dense(self.styles)(h), nn.Dense(self.contents)(h)
 
 
-def frame_features(poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
-    """``(F, 3J + 3)``: local joint positions ``(F, J, 3)`` and controls ``(F, 3)`` side by side."""
+def frame_features(poses: np.ndarray, controls: np.ndarray, with_controls: bool = True) -> np.ndarray:
+    """``(F, 3J + 3)``: local joint positions ``(F, J, 3)`` and controls ``(F, 3)`` side by side (``(F, 3J)``, the
+    positions alone, without ``with_controls``)."""
     poses, controls = np.asarray(poses), np.asarray(controls)
     if poses.ndim != 3 or poses.shape[-1] != 3 or controls.shape != (len(poses), 3):
         raise ValueError(f"style judge: poses must be (frames, joints, 3) and controls (frames, 3), got "
                          f"{poses.shape} and {controls.shape}")
-    return np.concatenate([poses.reshape(len(poses), -1), controls], axis=1)
+    positions = poses.reshape(len(poses), -1)
+    return np.concatenate([positions, controls], axis=1) if with_controls else positions
 
 
-def centred(windows: np.ndarray) -> np.ndarray:
-    """Windows ``(N, T, 3J + 3)`` with each joint coordinate taken about its mean over the window (the controls
-    as they are): how the joints move, not the body's proportions."""
+def centred(windows: np.ndarray, control_columns: int = 3) -> np.ndarray:
+    """Windows ``(N, T, 3J + control_columns)`` with each joint coordinate taken about its mean over the window
+    (the last ``control_columns``, the controls, as they are): how the joints move, not the body's proportions."""
     out = windows.copy()
-    out[..., :-3] -= out[..., :-3].mean(axis=1, keepdims=True)
+    joints = slice(0, out.shape[-1] - control_columns)
+    out[..., joints] -= out[..., joints].mean(axis=1, keepdims=True)
     return out
 
 
-def _windows(x: np.ndarray, window: int, stride: int) -> np.ndarray:
+def _windows(x: np.ndarray, window: int, stride: int, control_columns: int) -> np.ndarray:
     if len(x) <= window:
-        return centred(x[None])
+        return centred(x[None], control_columns)
     starts = range(0, len(x) - window + 1, stride)
-    return centred(np.stack([x[s : s + window] for s in starts]))
+    return centred(np.stack([x[s : s + window] for s in starts]), control_columns)
 
 
 class StyleJudge:
@@ -118,7 +124,7 @@ class StyleJudge:
         tmp.replace(folder / "params.npz")
 
     def _normalised(self, poses, controls) -> np.ndarray:
-        x = frame_features(poses, controls)
+        x = frame_features(poses, controls, self.cfg.controls)
         if x.shape[1] != len(self.mean):
             raise ValueError(f"style judge: trained on {len(self.joints)} joints ({len(self.mean)} features per frame), "
                              f"got poses of {np.asarray(poses).shape[1]} joints")
@@ -126,7 +132,8 @@ class StyleJudge:
 
     def probabilities(self, poses: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One clip's ``(style probabilities (7,), content probabilities (3,))``: the mean over its windows."""
-        w = _windows(self._normalised(poses, controls), self.cfg.window, max(1, self.cfg.window // 4))
+        w = _windows(self._normalised(poses, controls), self.cfg.window, max(1, self.cfg.window // 4),
+                     3 if self.cfg.controls else 0)
         style, content = self._logits(self.params, jnp.asarray(w))
         return (np.asarray(jax.nn.softmax(style, -1)).mean(0), np.asarray(jax.nn.softmax(content, -1)).mean(0))
 
@@ -182,7 +189,7 @@ def train_judge(out_dir, data_dir=None, cfg: JudgeConfig = JudgeConfig(), max_cl
     test = labelled_clips("test", data_dir, max_clips=max_clips // 4 if max_clips else 0)
     if not train or not val:
         raise ValueError(f"style judge: no labelled clips in {data_dir} (train {len(train)}, val {len(val)})")
-    feats = [frame_features(p, c) for p, c, _, _ in train]
+    feats = [frame_features(p, c, cfg.controls) for p, c, _, _ in train]
     stacked = np.concatenate(feats)
     mean, std = stacked.mean(0), stacked.std(0) + 1e-6
     skeleton = D.load_split("train", data_dir, max_clips=1)[0].features.skeleton
@@ -217,7 +224,7 @@ def train_judge(out_dir, data_dir=None, cfg: JudgeConfig = JudgeConfig(), max_cl
     for step in range(1, cfg.steps + 1):
         pick = rng.choice(long_enough, cfg.batch_size)
         starts = [rng.integers(0, len(xs[i]) - cfg.window + 1) for i in pick]
-        batch = centred(np.stack([xs[i][s : s + cfg.window] for i, s in zip(pick, starts)]))
+        batch = centred(np.stack([xs[i][s : s + cfg.window] for i, s in zip(pick, starts)]), 3 if cfg.controls else 0)
         params, opt_state, loss = update(params, opt_state, jnp.asarray(batch), style_y[pick], content_y[pick])
         if step % cfg.val_every == 0 or step == cfg.steps:
             judge.params = params
