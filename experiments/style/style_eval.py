@@ -1,0 +1,66 @@
+"""The style control of style-conditioned runs at several temperatures, scored by one judge: one JSON, one table.
+
+    python experiments/style/style_eval.py --runs ~/runs/style/cpu-style --judge ~/runs/style/judge-poses \
+        --split val --temperatures 1.0 0.8 --out experiments/style/results/style_val_cpu_poses_judge.json
+
+Per run and temperature the rows of ``moglow-jax evaluate --judge`` (``evaluation/style_eval.py``: the judge on the
+split's real clips, on samples along those clips' controls, on samples along the straight and circle paths, per
+style, with the motion metrics), plus each row's ``mean_ratio``: the mean over the seven styles of the smaller of
+its two ratios (samples / real, along the controls and along the paths), the figure a temperature is chosen by on
+the validation split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from moglow_jax.evaluation.style_eval import evaluate_style, style_table
+
+
+def mean_ratio(row: dict) -> float:
+    return float(np.mean([min(r["ratio_controls"], r["ratio_paths"]) for r in row["per_style"].values()]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", nargs="+", required=True, help="style-conditioned run directories (RUN@STEP allowed)")
+    ap.add_argument("--judge", required=True, help="a judge's folder (`moglow-jax judge`)")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--temperatures", nargs="+", type=float, default=[1.0])
+    ap.add_argument("--samples", type=int, default=2, help="samples per clip's controls and per style along each path")
+    ap.add_argument("--max-clips", type=int, default=0)
+    ap.add_argument("--start", choices=("walk", "mean"), default="walk", help="where the path samples start")
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="the JSON file to write")
+    args = ap.parse_args(argv)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    rows = []
+    for t in args.temperatures:
+        with tempfile.TemporaryDirectory() as tmp:
+            summary = evaluate_style(args.runs, tmp, args.judge, args.split, args.data, args.samples, args.max_clips,
+                                     args.seed, t, start=args.start)
+        for row in summary["rows"]:
+            row["mean_ratio"] = mean_ratio(row)
+            rows.append(row)
+    best = max(rows, key=lambda r: r["mean_ratio"])
+    out = {"command": "python " + " ".join([sys.argv[0], *sys.argv[1:]]), "commit": commit, "split": args.split,
+           "judge": args.judge, "rows": rows, "best": {"run": best["run"], "temperature": best["temperature"],
+                                                         "mean_ratio": best["mean_ratio"]}}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    print(style_table(rows))
+    for r in rows:
+        print(f"{r['run']} T {r['temperature']}: mean ratio {r['mean_ratio']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
