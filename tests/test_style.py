@@ -14,7 +14,7 @@ import pytest
 
 from moglow_jax import cli
 from moglow_jax.data.dataset import STYLES
-from moglow_jax.evaluation.style_eval import _styles_rollout
+from moglow_jax.evaluation.style_eval import _styles_rollout, path_start_poses
 from moglow_jax.models import moglow as mg
 from moglow_jax.runs import Run
 from moglow_jax.runs.config import TrainConfig
@@ -91,16 +91,23 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert set(style["per_style"]) == set(STYLES) and style["real"]["clips"] >= 1
         for r in style["per_style"].values():
             assert 0.0 <= r["sample_accuracy_paths"] <= 1.0
-        # The path samples start, for every request alike, from the run's saved walk, as `sample` does.
-        saved = Run(run).start()
-        assert style["path_start"].startswith(f"walk ({saved['clip']}")
+        # Each style's path samples start from a training walk of that style, as `sample --style` does; with
+        # start="walk" every style starts from the run's one walk.
+        saved = json.loads((run / "start.json").read_text())
+        assert saved["styles"] and all(f"_{name}_" in one["clip"] for name, one in saved["styles"].items())
+        assert style["path_start"].startswith("each style's own walk")
         cfg, params, normaliser = Run(run).load()
         controls = P.make_path("straight", 30, cfg.fps, 1.2, None, cfg.root_sigma_s, cfg.heading_sigma_s)[1]
-        poses = _styles_rollout(cfg, params, 1, 1.0, 0, saved["pose_vectors"])(normaliser, controls)
-        first = normaliser.joints_and_contacts(normaliser.poses(saved["pose_vectors"]))[0]
-        assert poses.shape[0] == len(STYLES)
-        np.testing.assert_allclose(poses[:, : cfg.model.tau], np.broadcast_to(first, poses[:, : cfg.model.tau].shape),
-                                   atol=1e-5)  # float32 normalisation round trip
+        tau = cfg.model.tau
+        for start in ("style", "walk"):
+            _, first = path_start_poses(Run(run), cfg, start, data_dir)
+            poses = _styles_rollout(cfg, params, 2, 1.0, 0, first)(normaliser, controls)
+            assert poses.shape[0] == 2 * len(STYLES)
+            for i, name in enumerate(STYLES):
+                expected = Run(run).start(name if start == "style" else None)["pose_vectors"]
+                joints = normaliser.joints_and_contacts(normaliser.poses(expected))[0]
+                for k in (2 * i, 2 * i + 1):  # float32 normalisation round trip
+                    np.testing.assert_allclose(poses[k, :tau], joints, atol=1e-5)
         assert "| elderly |" in (out / "style" / "style.md").read_text()
         assert cli.main(base + ["--judge", str(tmp_path / "nowhere")]) == 2
         assert "is not a style judge" in capsys.readouterr().err
@@ -109,6 +116,8 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--render-frames", "0",
                          "--style", "elderly=0.5,youthful=0.5", "--no-foot-locking"]) == 0
         assert (samples / "samples.npz").exists()
+        started = json.loads((samples / "summary.json").read_text())["start"]
+        assert started.startswith(Run(run).start("elderly")["clip"])
         assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--style", "grumpy"]) == 2
     finally:
         os.environ.pop("MOGLOW_CACHE", None)

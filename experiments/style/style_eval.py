@@ -36,7 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--temperatures", nargs="+", type=float, default=[1.0])
     ap.add_argument("--samples", type=int, default=2, help="samples per clip's controls and per style along each path")
     ap.add_argument("--max-clips", type=int, default=0)
-    ap.add_argument("--start", choices=("walk", "mean"), default="walk", help="where the path samples start")
+    ap.add_argument("--start", choices=("style", "walk", "mean"), default="style",
+                    help="where the path samples start: a walk of the requested style, the run's one walk, the mean pose")
     ap.add_argument("--data", default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="the JSON file to write")
@@ -50,7 +51,8 @@ def main(argv=None) -> int:
         for row in summary["rows"]:
             row["mean_ratio"] = mean_ratio(row)
             rows.append(row)
-    best = max(rows, key=lambda r: r["mean_ratio"])
+    # Ties (a few path samples per style) go to the higher accuracy along the captured controls.
+    best = max(rows, key=lambda r: (r["mean_ratio"], r["along_controls"]["accuracy"]))
     out = {"command": "python " + " ".join([sys.argv[0], *sys.argv[1:]]), "commit": commit, "split": args.split,
            "judge": args.judge, "rows": rows, "best": {"run": best["run"], "temperature": best["temperature"],
                                                          "mean_ratio": best["mean_ratio"]}}

@@ -22,6 +22,7 @@ import numpy as np
 from moglow_jax.data.dataset import STYLES
 from moglow_jax.data.features import place_poses
 from moglow_jax.evaluation.paths import SPEEDS
+from moglow_jax.evaluation.style_eval import path_start_poses
 from moglow_jax.evaluation.style_judge import StyleJudge
 from moglow_jax.runs import Run, load_params
 from moglow_jax.synthesis import paths as P
@@ -38,9 +39,12 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=4, help="samples per request for the judge's probabilities")
     ap.add_argument("--blend", nargs=2, default=["elderly", "youthful"], metavar=("A", "B"))
     ap.add_argument("--blend-steps", type=int, default=6)
+    ap.add_argument("--data", default=None, help="dataset folder (per-style starts of a run saved without them)")
     ap.add_argument("--temperature", type=float, default=1.0)
-    ap.add_argument("--start", choices=("walk", "mean"), default="walk",
-                    help="every request starts from the run's saved walk (start.json; as `moglow-jax sample`) or the mean pose")
+    ap.add_argument("--start", choices=("style", "walk", "mean"), default="style",
+                    help="side by side, each style from a training walk of its own (as `moglow-jax sample --style`), "
+                         "every style from the run's one walk, or from the mean pose; the blend starts from the run's "
+                         "one walk (or the mean pose with mean)")
     args = ap.parse_args(argv)
     import matplotlib
 
@@ -52,12 +56,12 @@ def main(argv=None) -> int:
     m = cfg.model
     run = Run(args.run)
     _, parents = run.skeleton()
-    saved = run.start() if args.start == "walk" else None
-    start_poses = None if saved is None else saved["pose_vectors"]
+    side_start, side_poses = path_start_poses(run, cfg, args.start, args.data)
+    blend_start, blend_poses = path_start_poses(run, cfg, "mean" if args.start == "mean" else "walk", args.data)
     root, controls = P.make_path("straight", args.frames + m.tau, cfg.fps, SPEEDS["walk"], None, cfg.root_sigma_s,
                                  cfg.heading_sigma_s)
 
-    def judged(request):
+    def judged(request, start_poses):
         poses, _ = generate_poses(cfg, params, normaliser, controls, args.samples, args.temperature, 0, request,
                                   start_poses)
         probs = [judge.probabilities(p[m.tau :], controls[m.tau : len(p)])[0] for p in poses]
@@ -68,7 +72,8 @@ def main(argv=None) -> int:
     fig, axes = plt.subplots(len(STYLES), 1, figsize=(11, 1.45 * len(STYLES)), sharex=True)
     side = {}
     for ax, style in zip(axes, STYLES):
-        poses, probs = judged(style)
+        poses, probs = judged(style, side_poses if side_poses is None or side_poses.ndim == 2
+                              else side_poses[STYLES.index(style)])
         side[style] = probs.tolist()
         world = place_poses(poses[0], root[: len(poses[0])])
         times = list(range(m.tau + 10, len(world), int(cfg.fps) // 2))
@@ -88,7 +93,7 @@ def main(argv=None) -> int:
     plt.close(fig)
 
     a, b = args.blend
-    rows = [(t, judged(vector)[1]) for t, vector in blend(a, b, args.blend_steps)]
+    rows = [(t, judged(vector, blend_poses)[1]) for t, vector in blend(a, b, args.blend_steps)]
     fig, ax = plt.subplots(figsize=(6, 3.4))
     for i, style in enumerate(STYLES):
         ax.plot([t for t, _ in rows], [p[i] for _, p in rows], "o-" if style in (a, b) else "-", label=style,
@@ -101,10 +106,9 @@ def main(argv=None) -> int:
     fig.savefig(out / "style_blend.png", dpi=90)
     plt.close(fig)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    start = "mean" if saved is None else f"walk ({saved['clip']}, frame {saved['first_frame']})"
     result = {"command": " ".join(["python", *sys.argv]), "commit": commit, "run": args.run, "judge": args.judge,
               "samples": args.samples, "temperature": args.temperature,
-              "start": start, "side_by_side_probabilities": side,
+              "start_side_by_side": side_start, "start_blend": blend_start, "side_by_side_probabilities": side,
               "blend": {"from": a, "to": b, "rows": [{"share_of_b": t, "probabilities": p.tolist()} for t, p in rows]},
               "styles": list(STYLES)}
     (out / "style_figure.json").write_text(json.dumps(result, indent=1))

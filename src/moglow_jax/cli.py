@@ -117,7 +117,7 @@ def _style_section(args) -> None:
               f"written by `moglow-jax judge`)", file=sys.stderr)
         return
     evaluate_style(styled, Path(args.out) / "style", args.judge, args.split, args.data, max(1, min(args.samples, 3)),
-                   args.max_clips, args.seed, args.temperature, start="walk" if args.start == "real" else "mean")
+                   args.max_clips, args.seed, args.temperature, start="style" if args.start == "real" else "mean")
 
 
 def cmd_evaluate(args) -> int:
@@ -235,8 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frames of one long rollout per path and speed (non-finite frames, poses outside the data; 0: none)")
     e.add_argument("--start", choices=("real", "mean"), default="real",
                    help="start each path from a real clip's first frames (default; as `sample` starts from a real walk) "
-                        "or from the mean pose; with --judge, the style paths start from the run's saved walk (real) "
-                        "for every requested style, or from the mean pose")
+                        "or from the mean pose; with --judge, each requested style's path samples start from a "
+                        "training walk of that style (real, as `sample --style` does) or from the mean pose")
     e.add_argument("--judge", default=None,
                    help="a style judge's folder (`moglow-jax judge`): also score style-conditioned runs' style control")
     e.set_defaults(func=cmd_evaluate)

@@ -6,9 +6,11 @@ paths asked for each style; the ratio sample / real (target: at least 0.8 for ev
 metrics of the samples, per style. Writes ``style.json`` and ``style.md``.
 
 Samples along a clip's controls start from the clip's own first frames (as the split evaluation does). Samples along
-the synthetic paths start, for every requested style alike, from the run's saved walking start (``start="walk"``,
-what ``moglow-jax sample`` starts from; a ``normal`` walk, so it tests whether the request changes the style) or
-from the mean pose (``start="mean"``); a run saved without a start starts from the mean pose and says so.
+the synthetic paths start from a training walk of the requested style (``start="style"``, what ``moglow-jax
+sample --style`` starts from: the run's per-style starts, or for a run saved without them the same choice made
+from the train split), from the run's one walking start for every style alike (``start="walk"``: a ``normal``
+walk, so only the request can change the style), or from the mean pose (``start="mean"``); a run saved without a
+start starts from the mean pose and says so.
 """
 
 from __future__ import annotations
@@ -41,8 +43,9 @@ def _accuracy(judged: dict, style: str) -> float:
 
 def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, start_poses: np.ndarray | None = None):
     """``rollout(normaliser, controls (F, 3)) -> local poses (7 * samples, F, J, 3)``: every style's samples along
-    one path in one batch, from ``start_poses`` ``(tau, D)`` (pose vectors in the data's units) or the mean pose
-    (None) (style ``i``'s samples first at ``i * samples``), compiled once for every path of the same length."""
+    one path in one batch (style ``i``'s samples first at ``i * samples``), compiled once for every path of the same
+    length; they start from ``start_poses``, pose vectors in the data's units, ``(tau, D)`` for every style or
+    ``(7, tau, D)`` one per style, or from the mean pose (None)."""
     import jax
     import jax.numpy as jnp
 
@@ -52,9 +55,9 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
 
     def rollout(normaliser, controls):
         c = np.broadcast_to(normaliser.controls(controls).astype(np.float32), (len(g),) + controls.shape)
-        first = (np.zeros((m.tau, m.pose_dim), np.float32) if start_poses is None
-                 else normaliser.poses(start_poses).astype(np.float32))
-        x0 = np.broadcast_to(first, (len(g), m.tau, m.pose_dim))
+        first = (np.zeros((1, m.tau, m.pose_dim), np.float32) if start_poses is None
+                 else normaliser.poses(np.asarray(start_poses).reshape(-1, m.tau, m.pose_dim)).astype(np.float32))
+        x0 = np.repeat(first, len(g) // len(first), axis=0)
         n = len(controls) - m.tau - m.lookahead
         x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), jnp.asarray(x0), n))
         x = np.concatenate([x0, x], axis=1)
@@ -63,13 +66,31 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
     return rollout
 
 
+def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarray | None]:
+    """``(description, start poses)`` for :func:`_styles_rollout`: ``(7, tau, D)`` for ``start="style"``,
+    ``(tau, D)`` for ``walk``, None for ``mean`` or a run saved without a start."""
+    saved = run.start() if start != "mean" else None
+    if saved is None:
+        return "mean", None
+    if start == "walk":
+        return f"walk ({saved['clip']}, frame {saved['first_frame']})", saved["pose_vectors"]
+    per_style = {s: run.start(s) for s in D.STYLES}
+    if len({p["clip"] for p in per_style.values()}) == 1:  # a run saved without per-style starts
+        from ..training.data import style_starts
+
+        found = style_starts(D.load_split("train", data_dir, cfg.features), cfg.model.tau)
+        per_style = {s: found.get(s, saved) for s in D.STYLES}
+    return ("each style's own walk (" + ", ".join(p["clip"] for p in per_style.values()) + ")",
+            np.stack([per_style[s]["pose_vectors"] for s in D.STYLES]))
+
+
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
                    seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
                    path_frames: int = 200, start: str = "walk") -> dict:
-    """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``walk`` or
-    ``mean``): where the path samples start (the module's docstring)."""
-    if start not in ("walk", "mean"):
-        raise ValueError(f"evaluate_style: start must be 'walk' or 'mean', got {start!r}")
+    """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``style``,
+    ``walk`` or ``mean``): where the path samples start (the module's docstring)."""
+    if start not in ("style", "walk", "mean"):
+        raise ValueError(f"evaluate_style: start must be 'style', 'walk' or 'mean', got {start!r}")
     judge = StyleJudge.load(judge_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -97,9 +118,8 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         for c, (poses, _) in zip(clips, generated):
             worlds[c.style] += [place_poses(p, c.features.root[m.tau :]) for p in poses]
         along_paths = {}
-        saved = Run(run).start() if start == "walk" else None
-        path_start = "mean" if saved is None else f"walk ({saved['clip']}, frame {saved['first_frame']})"
-        rollout = _styles_rollout(cfg, params, samples, temperature, seed, None if saved is None else saved["pose_vectors"])
+        path_start, start_poses = path_start_poses(Run(run), cfg, start, data_dir)
+        rollout = _styles_rollout(cfg, params, samples, temperature, seed, start_poses)
         for route in path_names:
             root, controls = P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, SPEEDS["walk"], None,
                                          cfg.root_sigma_s, cfg.heading_sigma_s)

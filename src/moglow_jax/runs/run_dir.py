@@ -91,15 +91,17 @@ class Run:
 
     def create(self, cfg: TrainConfig, normaliser: Normaliser, joints, parents, rig: Rig | None = None,
                start: dict | None = None) -> None:
-        """Write the configuration, normaliser, skeleton, sampling start (``{"clip", "first_frame", "pose_vectors"}``)
-        and (if not already there) the rig."""
+        """Write the configuration, normaliser, skeleton, sampling start (``{"clip", "first_frame", "pose_vectors"}``,
+        and for a style-conditioned run ``"styles"``: one such start per style) and (if not already there) the rig."""
         self.path.mkdir(parents=True, exist_ok=True)
         cfg.save(self.path / CONFIG_FILE)
         write_json(self.path / NORMALISER_FILE, normaliser.to_dict())
         self.save_skeleton(joints, parents)
         if start is not None:
-            write_json(self.path / START_FILE, {"clip": start["clip"], "first_frame": int(start["first_frame"]),
-                                                "pose_vectors": np.asarray(start["pose_vectors"]).tolist()})
+            d = _start_json(start)
+            if "styles" in start:
+                d["styles"] = {name: _start_json(one) for name, one in start["styles"].items()}
+            write_json(self.path / START_FILE, d)
         if rig is not None and not (self.path / RIG_FILE).exists():
             rig.save(self.path)
 
@@ -131,13 +133,15 @@ class Run:
     def rig(self) -> Rig:
         return load_rig(self.path)
 
-    def start(self) -> dict | None:
+    def start(self, style: str | None = None) -> dict | None:
         """The sampling start saved at training (``pose_vectors`` as an array ``(tau, D)``), or None for a run saved
-        before runs kept one (sampling then starts from the mean pose)."""
+        before runs kept one (sampling then starts from the mean pose). ``style``: that style's start, where the run
+        saved one per style (style-conditioned runs), else the run's one start."""
         if not (self.path / START_FILE).exists():
             return None
         d = _read_json(self.path / START_FILE, "the sampling start")
-        return {**d, "pose_vectors": np.asarray(d["pose_vectors"], np.float64)}
+        d = d.get("styles", {}).get(style, d) if style else d
+        return {k: v for k, v in d.items() if k != "styles"} | {"pose_vectors": np.asarray(d["pose_vectors"], np.float64)}
 
     # ------------------------------------------------------------------------------ metrics
 
@@ -215,6 +219,11 @@ class Run:
         cfg, normaliser = self.config(), self.normaliser()
         restored = self._restore(self.checkpoint_manager(), ocp.args.StandardRestore())
         return cfg, self._upgrade(cfg, restored["params"]), normaliser
+
+
+def _start_json(start: dict) -> dict:
+    return {"clip": start["clip"], "first_frame": int(start["first_frame"]),
+            "pose_vectors": np.asarray(start["pose_vectors"]).tolist()}
 
 
 def load_params(run_dir) -> tuple[TrainConfig, dict, Normaliser]:

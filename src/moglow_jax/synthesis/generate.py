@@ -77,6 +77,12 @@ def lock_samples(world: np.ndarray, joints, fps: float, contacts: np.ndarray | N
     return np.stack([o[0] for o in out]), [o[1] for o in out]
 
 
+def start_style(request) -> str:
+    """The style a request's samples start from: its largest weight (``normal`` for None; ties: the first in
+    ``STYLES``)."""
+    return STYLES[int(np.argmax(style_vector(request)))]
+
+
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
              render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None,
@@ -84,14 +90,16 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
     ``bvh_fps`` (default the capture's rate). ``foot_locking``: the renders and BVH files show the foot-locked
     motion (``world_positions_locked`` in ``samples.npz``; the raw samples are ``world_positions``). ``start``:
-    ``walk`` (the run's real walking start, ``start.json``) or ``mean`` (the mean pose); a run saved without a
-    start starts from the mean pose, and the summary says which was used."""
+    ``walk`` (the run's real walking start, ``start.json``; a style-conditioned run's samples start from a walk of
+    the request's largest style where the run saved one per style) or ``mean`` (the mean pose); a run saved
+    without a start starts from the mean pose, and the summary says which was used."""
     if start not in ("walk", "mean"):
         raise ValueError(f"start must be 'walk' or 'mean', got {start!r}")
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
     autoregressive = registry.spec(cfg.model_type).autoregressive
-    saved = run.start() if start == "walk" and autoregressive else None
+    styled = bool(getattr(cfg, "condition_on_style", False))
+    saved = run.start(start_style(style) if styled else None) if start == "walk" and autoregressive else None
     if not autoregressive:
         started = None  # the fixed-length model samples windows from the controls alone
     elif saved is not None:
