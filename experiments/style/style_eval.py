@@ -34,7 +34,8 @@ def main(argv=None) -> int:
     ap.add_argument("--judge", required=True, help="a judge's folder (`moglow-jax judge`)")
     ap.add_argument("--split", default="val")
     ap.add_argument("--temperatures", nargs="+", type=float, default=[1.0])
-    ap.add_argument("--samples", type=int, default=2, help="samples per clip's controls and per style along each path")
+    ap.add_argument("--samples", type=int, default=2, help="samples per clip's controls")
+    ap.add_argument("--path-samples", type=int, default=8, help="samples per style along each path")
     ap.add_argument("--max-clips", type=int, default=0)
     ap.add_argument("--start", choices=("style", "walk", "mean"), default="style",
                     help="where the path samples start: a walk of the requested style, the run's one walk, the mean pose")
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     for t in args.temperatures:
         with tempfile.TemporaryDirectory() as tmp:
             summary = evaluate_style(args.runs, tmp, args.judge, args.split, args.data, args.samples, args.max_clips,
-                                     args.seed, t, start=args.start)
+                                     args.seed, t, start=args.start, path_samples=args.path_samples)
         for row in summary["rows"]:
             row["mean_ratio"] = mean_ratio(row)
             rows.append(row)

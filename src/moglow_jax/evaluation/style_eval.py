@@ -86,9 +86,10 @@ def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarr
 
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
                    seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
-                   path_frames: int = 200, start: str = "walk") -> dict:
+                   path_frames: int = 200, start: str = "style", path_samples: int | None = None) -> dict:
     """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``style``,
-    ``walk`` or ``mean``): where the path samples start (the module's docstring)."""
+    ``walk`` or ``mean``): where the path samples start (the module's docstring); ``path_samples``: samples per style
+    along each path (default ``samples``)."""
     if start not in ("style", "walk", "mean"):
         raise ValueError(f"evaluate_style: start must be 'style', 'walk' or 'mean', got {start!r}")
     judge = StyleJudge.load(judge_dir)
@@ -119,13 +120,14 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
             worlds[c.style] += [place_poses(p, c.features.root[m.tau :]) for p in poses]
         along_paths = {}
         path_start, start_poses = path_start_poses(Run(run), cfg, start, data_dir)
-        rollout = _styles_rollout(cfg, params, samples, temperature, seed, start_poses)
+        per_path = path_samples or samples
+        rollout = _styles_rollout(cfg, params, per_path, temperature, seed, start_poses)
         for route in path_names:
             root, controls = P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, SPEEDS["walk"], None,
                                          cfg.root_sigma_s, cfg.heading_sigma_s)
             poses = rollout(normaliser, controls)
-            judged = [(poses[i * samples + s][m.tau :], controls[m.tau : path_frames + m.tau], style)
-                      for i, style in enumerate(D.STYLES) for s in range(samples)]
+            judged = [(poses[i * per_path + s][m.tau :], controls[m.tau : path_frames + m.tau], style)
+                      for i, style in enumerate(D.STYLES) for s in range(per_path)]
             along_paths[route] = judge.judge_clips(judged)
         per_style = {}
         for style in D.STYLES:
@@ -139,7 +141,8 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
                 **(motion_metrics(worlds[style], cfg.fps, toes) if worlds[style] else {}),
             }
         met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
-        row = {"run": Path(run).name, "split": split, "samples": samples, "temperature": temperature,
+        row = {"run": Path(run).name, "split": split, "samples": samples, "path_samples": per_path,
+               "temperature": temperature,
                "clips": len(clips), "judge": str(judge_dir), "path_start": path_start, "real": real,
                "along_controls": along_controls,
                "along_paths": along_paths, "per_style": per_style, "target_ratio": TARGET_RATIO, "target_met": met}
@@ -156,6 +159,7 @@ def style_table(rows: list[dict]) -> str:
     lines = []
     for row in rows:
         lines += [f"### {row['run']} ({row['split']} split, {row['clips']} clips, {row['samples']} samples each, "
+                  f"{row.get('path_samples', row['samples'])} per style along each path, "
                   f"temperature {row['temperature']}; paths from {row.get('path_start', 'mean')})", "",
                   "| style | judge on real | on samples, clips' controls | on samples, paths | ratio (controls / paths) "
                   "| skating | stance | jerk |", "|---|---|---|---|---|---|---|---|"]
