@@ -51,6 +51,10 @@ class JudgeConfig:
     seed: int = 0
     controls: bool = True  # read the control beside the poses (False: the poses alone)
 
+    @property
+    def control_columns(self) -> int:
+        return 3 if self.controls else 0
+
 
 class JudgeNet(nn.Module):
     hidden: int
@@ -133,7 +137,7 @@ class StyleJudge:
     def probabilities(self, poses: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One clip's ``(style probabilities (7,), content probabilities (3,))``: the mean over its windows."""
         w = _windows(self._normalised(poses, controls), self.cfg.window, max(1, self.cfg.window // 4),
-                     3 if self.cfg.controls else 0)
+                     self.cfg.control_columns)
         style, content = self._logits(self.params, jnp.asarray(w))
         return (np.asarray(jax.nn.softmax(style, -1)).mean(0), np.asarray(jax.nn.softmax(content, -1)).mean(0))
 
@@ -224,7 +228,7 @@ def train_judge(out_dir, data_dir=None, cfg: JudgeConfig = JudgeConfig(), max_cl
     for step in range(1, cfg.steps + 1):
         pick = rng.choice(long_enough, cfg.batch_size)
         starts = [rng.integers(0, len(xs[i]) - cfg.window + 1) for i in pick]
-        batch = centred(np.stack([xs[i][s : s + cfg.window] for i, s in zip(pick, starts)]), 3 if cfg.controls else 0)
+        batch = centred(np.stack([xs[i][s : s + cfg.window] for i, s in zip(pick, starts)]), cfg.control_columns)
         params, opt_state, loss = update(params, opt_state, jnp.asarray(batch), style_y[pick], content_y[pick])
         if step % cfg.val_every == 0 or step == cfg.steps:
             judge.params = params
