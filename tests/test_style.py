@@ -14,7 +14,7 @@ import pytest
 
 from moglow_jax import cli
 from moglow_jax.data.dataset import STYLES
-from moglow_jax.evaluation.style_eval import _styles_rollout, path_start_poses
+from moglow_jax.evaluation.style_eval import _styles_rollout, path_start_poses, style_walk_speeds
 from moglow_jax.models import moglow as mg
 from moglow_jax.runs import Run
 from moglow_jax.runs.config import TrainConfig
@@ -108,6 +108,10 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
                 joints = normaliser.joints_and_contacts(normaliser.poses(expected))[0]
                 for k in (2 * i, 2 * i + 1):  # float32 normalisation round trip
                     np.testing.assert_allclose(poses[k, :tau], joints, atol=1e-5)
+        # One path per style (path_speed="style") is the same computation as one path for all when the paths agree.
+        shared = _styles_rollout(cfg, params, 2, 1.0, 0)(normaliser, controls)
+        each = _styles_rollout(cfg, params, 2, 1.0, 0)(normaliser, np.stack([controls] * len(STYLES)))
+        np.testing.assert_allclose(each, shared, atol=1e-6)
         assert "| elderly |" in (out / "style" / "style.md").read_text()
         assert cli.main(base + ["--judge", str(tmp_path / "nowhere")]) == 2
         assert "is not a style judge" in capsys.readouterr().err
@@ -121,6 +125,21 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--style", "grumpy"]) == 2
     finally:
         os.environ.pop("MOGLOW_CACHE", None)
+
+
+def test_style_walk_speeds_are_each_styles_median_walking_speed():
+    from types import SimpleNamespace
+
+    def clip(style, content, metres_per_frame):
+        t = np.arange(41, dtype=float)
+        root = np.stack([0.6 * metres_per_frame * t, 0.8 * metres_per_frame * t, np.zeros_like(t)], axis=-1)
+        return SimpleNamespace(style=style, content=content, features=SimpleNamespace(root=root))
+
+    clips = [clip("elderly", "walk", 0.04), clip("elderly", "walk-turn-left", 0.05), clip("elderly", "walk", 0.03),
+             clip("elderly", "run", 0.2), clip("active", "walk", 0.08)]
+    speeds = style_walk_speeds(clips, fps=20.0)
+    np.testing.assert_allclose([speeds["elderly"], speeds["active"]], [0.8, 1.6], rtol=1e-9)  # runs ignored
+    assert speeds["normal"] == 1.2  # no walks of that style: the walking path speed
 
 
 @pytest.mark.parametrize("controls", [True, False])

@@ -39,6 +39,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-clips", type=int, default=0)
     ap.add_argument("--start", choices=("style", "walk", "mean"), default="style",
                     help="where the path samples start: a walk of the requested style, the run's one walk, the mean pose")
+    ap.add_argument("--path-speed", choices=("walk", "style"), default="walk",
+                    help="the paths at 1.2 m/s for every style, or each at its style's median walking speed in the split")
     ap.add_argument("--data", default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="the JSON file to write")
@@ -48,7 +50,7 @@ def main(argv=None) -> int:
     for t in args.temperatures:
         with tempfile.TemporaryDirectory() as tmp:
             summary = evaluate_style(args.runs, tmp, args.judge, args.split, args.data, args.samples, args.max_clips,
-                                     args.seed, t, start=args.start, path_samples=args.path_samples)
+                                     args.seed, t, start=args.start, path_samples=args.path_samples, path_speed=args.path_speed)
         for row in summary["rows"]:
             row["mean_ratio"] = mean_ratio(row)
             rows.append(row)

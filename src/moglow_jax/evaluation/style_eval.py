@@ -10,7 +10,9 @@ the synthetic paths start from a training walk of the requested style (``start="
 sample --style`` starts from: the run's per-style starts, or for a run saved without them the same choice made
 from the train split), from the run's one walking start for every style alike (``start="walk"``: a ``normal``
 walk, so only the request can change the style), or from the mean pose (``start="mean"``); a run saved without a
-start starts from the mean pose and says so.
+start starts from the mean pose and says so. The paths are walked at 1.2 m/s for every style (``path_speed="walk"``)
+or each at its own style's typical walking speed (``path_speed="style"``: the median ground speed of the split's
+walks of that style, :func:`style_walk_speeds`), so that the speed asked for is not itself a style.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from ..models import registry
 from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
 from .evaluate import _generate, motion_metrics
-from .paths import SPEEDS
+from .paths import CONTENT, SPEEDS
 from .style_judge import StyleJudge
 
 #: Share of the judge's accuracy on real clips that its accuracy on samples must reach, per style.
@@ -45,7 +47,8 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
     """``rollout(normaliser, controls (F, 3)) -> local poses (7 * samples, F, J, 3)``: every style's samples along
     one path in one batch (style ``i``'s samples first at ``i * samples``), compiled once for every path of the same
     length; they start from ``start_poses``, pose vectors in the data's units, ``(tau, D)`` for every style or
-    ``(7, tau, D)`` one per style, or from the mean pose (None)."""
+    ``(7, tau, D)`` one per style, or from the mean pose (None); ``controls`` is ``(F, 3)`` for every style alike or
+    ``(7, F, 3)`` one path per style."""
     import jax
     import jax.numpy as jnp
 
@@ -54,16 +57,28 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
     compiled = jax.jit(lambda p, k, c, x0, n: spec.rollout(m, p, k, c, x0, temperature, n, g), static_argnums=4)
 
     def rollout(normaliser, controls):
-        c = np.broadcast_to(normaliser.controls(controls).astype(np.float32), (len(g),) + controls.shape)
+        c = normaliser.controls(controls).astype(np.float32)
+        c = np.repeat(c, samples, axis=0) if c.ndim == 3 else np.broadcast_to(c, (len(g),) + c.shape)
         first = (np.zeros((1, m.tau, m.pose_dim), np.float32) if start_poses is None
                  else normaliser.poses(np.asarray(start_poses).reshape(-1, m.tau, m.pose_dim)).astype(np.float32))
         x0 = np.repeat(first, len(g) // len(first), axis=0)
-        n = len(controls) - m.tau - m.lookahead
+        n = c.shape[1] - m.tau - m.lookahead
         x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), jnp.asarray(x0), n))
         x = np.concatenate([x0, x], axis=1)
         return normaliser.joints_and_contacts(x.astype(np.float64))[0]
 
     return rollout
+
+
+def style_walk_speeds(clips, fps: float) -> dict[str, float]:
+    """Each style's median ground speed (m/s) over the walks among ``clips`` (contents ``walk``, ``walk-turn-*``),
+    from the smoothed root's per-frame displacement; a style without walks gets the walking path speed, 1.2 m/s."""
+    speeds = {}
+    for style in D.STYLES:
+        per_clip = [float(np.median(np.linalg.norm(np.diff(c.features.root[:, :2], axis=0), axis=1))) * fps
+                    for c in clips if c.style == style and c.content in CONTENT["walk"]]
+        speeds[style] = float(np.median(per_clip)) if per_clip else SPEEDS["walk"]
+    return speeds
 
 
 def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarray | None]:
@@ -86,12 +101,16 @@ def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarr
 
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
                    seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
-                   path_frames: int = 200, start: str = "style", path_samples: int | None = None) -> dict:
+                   path_frames: int = 200, start: str = "style", path_samples: int | None = None,
+                   path_speed: str = "walk") -> dict:
     """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``style``,
-    ``walk`` or ``mean``): where the path samples start (the module's docstring); ``path_samples``: samples per style
-    along each path (default ``samples``)."""
+    ``walk`` or ``mean``): where the path samples start; ``path_speed`` (``walk`` or ``style``): how fast each style
+    walks the paths (the module's docstring); ``path_samples``: samples per style along each path (default
+    ``samples``)."""
     if start not in ("style", "walk", "mean"):
         raise ValueError(f"evaluate_style: start must be 'style', 'walk' or 'mean', got {start!r}")
+    if path_speed not in ("walk", "style"):
+        raise ValueError(f"evaluate_style: path_speed must be 'walk' or 'style', got {path_speed!r}")
     judge = StyleJudge.load(judge_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -122,11 +141,13 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         path_start, start_poses = path_start_poses(Run(run), cfg, start, data_dir)
         per_path = path_samples or samples
         rollout = _styles_rollout(cfg, params, per_path, temperature, seed, start_poses)
+        speeds = (style_walk_speeds(clips, cfg.fps) if path_speed == "style"
+                  else {style: SPEEDS["walk"] for style in D.STYLES})
         for route in path_names:
-            root, controls = P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, SPEEDS["walk"], None,
-                                         cfg.root_sigma_s, cfg.heading_sigma_s)
+            controls = np.stack([P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, speeds[style], None,
+                                             cfg.root_sigma_s, cfg.heading_sigma_s)[1] for style in D.STYLES])
             poses = rollout(normaliser, controls)
-            judged = [(poses[i * per_path + s][m.tau :], controls[m.tau : path_frames + m.tau], style)
+            judged = [(poses[i * per_path + s][m.tau :], controls[i, m.tau : path_frames + m.tau], style)
                       for i, style in enumerate(D.STYLES) for s in range(per_path)]
             along_paths[route] = judge.judge_clips(judged)
         per_style = {}
@@ -143,7 +164,8 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
         row = {"run": Path(run).name, "split": split, "samples": samples, "path_samples": per_path,
                "temperature": temperature,
-               "clips": len(clips), "judge": str(judge_dir), "path_start": path_start, "real": real,
+               "clips": len(clips), "judge": str(judge_dir), "path_start": path_start,
+               "path_speeds": speeds, "real": real,
                "along_controls": along_controls,
                "along_paths": along_paths, "per_style": per_style, "target_ratio": TARGET_RATIO, "target_met": met}
         rows.append(row)
