@@ -91,6 +91,8 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert set(style["per_style"]) == set(STYLES) and style["real"]["clips"] >= 1
         for r in style["per_style"].values():
             assert 0.0 <= r["sample_accuracy_paths"] <= 1.0
+            assert 0.0 <= r["paths"]["stance_fraction"] <= 1.0 and np.isfinite(r["paths"]["jerk_ms3"])
+        assert style["path_speeds"] == {name: 1.2 for name in STYLES}
         # Each style's path samples start from a training walk of that style, as `sample --style` does; with
         # start="walk" every style starts from the run's one walk.
         saved = json.loads((run / "start.json").read_text())

@@ -3,7 +3,8 @@
 For every style-conditioned run, per requested style: the judge's accuracy on the real clips of a split (the
 ceiling), on samples along those clips' own controls asked for the clip's style, and on samples along synthetic
 paths asked for each style; the ratio sample / real (target: at least 0.8 for every style); and the motion
-metrics of the samples, per style. Writes ``style.json`` and ``style.md``.
+metrics of the samples, per style, along the controls and (``paths``) along the synthetic paths. Writes
+``style.json`` and ``style.md``.
 
 Samples along a clip's controls start from the clip's own first frames (as the split evaluation does). Samples along
 the synthetic paths start from a training walk of the requested style (``start="style"``, what ``moglow-jax
@@ -143,13 +144,19 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         rollout = _styles_rollout(cfg, params, per_path, temperature, seed, start_poses)
         speeds = (style_walk_speeds(clips, cfg.fps) if path_speed == "style"
                   else {style: SPEEDS["walk"] for style in D.STYLES})
+        path_worlds = {s: [] for s in D.STYLES}
         for route in path_names:
-            controls = np.stack([P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, speeds[style], None,
-                                             cfg.root_sigma_s, cfg.heading_sigma_s)[1] for style in D.STYLES])
+            made = [P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, speeds[style], None,
+                                cfg.root_sigma_s, cfg.heading_sigma_s) for style in D.STYLES]
+            controls = np.stack([c for _, c in made])
             poses = rollout(normaliser, controls)
             judged = [(poses[i * per_path + s][m.tau :], controls[i, m.tau : path_frames + m.tau], style)
                       for i, style in enumerate(D.STYLES) for s in range(per_path)]
             along_paths[route] = judge.judge_clips(judged)
+            for i, style in enumerate(D.STYLES):
+                sampled_frames = slice(m.tau, path_frames + m.tau)  # not the start frames
+                path_worlds[style] += [place_poses(poses[i * per_path + s][sampled_frames], made[i][0][sampled_frames])
+                                       for s in range(per_path)]
         per_style = {}
         for style in D.STYLES:
             ceiling = _accuracy(real, style)
@@ -160,6 +167,7 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
                 "ratio_controls": on_controls / ceiling if ceiling else float("nan"),
                 "ratio_paths": on_paths / ceiling if ceiling else float("nan"),
                 **(motion_metrics(worlds[style], cfg.fps, toes) if worlds[style] else {}),
+                "paths": motion_metrics(path_worlds[style], cfg.fps, toes) if path_worlds[style] else {},
             }
         met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
         row = {"run": Path(run).name, "split": split, "samples": samples, "path_samples": per_path,
@@ -184,12 +192,14 @@ def style_table(rows: list[dict]) -> str:
                   f"{row.get('path_samples', row['samples'])} per style along each path, "
                   f"temperature {row['temperature']}; paths from {row.get('path_start', 'mean')})", "",
                   "| style | judge on real | on samples, clips' controls | on samples, paths | ratio (controls / paths) "
-                  "| skating | stance | jerk |", "|---|---|---|---|---|---|---|---|"]
+                  "| skating | stance | jerk | paths: stance | paths: skating |", "|---|---|---|---|---|---|---|---|---|---|"]
         for style, r in row["per_style"].items():
             lines.append(f"| {style} | {r['real_accuracy']:.2f} | {r['sample_accuracy_controls']:.2f} | "
                          f"{r['sample_accuracy_paths']:.2f} | {r['ratio_controls']:.2f} / {r['ratio_paths']:.2f} | "
                          f"{r.get('skate_fraction', float('nan')):.3f} | {r.get('stance_fraction', float('nan')):.3f} | "
-                         f"{r.get('jerk_ms3', float('nan')):.0f} |")
+                         f"{r.get('jerk_ms3', float('nan')):.0f} | "
+                         f"{r.get('paths', {}).get('stance_fraction', float('nan')):.3f} | "
+                         f"{r.get('paths', {}).get('skate_fraction', float('nan')):.3f} |")
         lines += ["", f"Overall: real {row['real']['accuracy']:.2f}, samples along controls "
                   f"{row['along_controls']['accuracy']:.2f}; target (every ratio >= {row['target_ratio']}): "
                   f"{'met' if row['target_met'] else 'not met'}.", ""]
