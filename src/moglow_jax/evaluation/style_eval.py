@@ -190,7 +190,9 @@ def style_table(rows: list[dict]) -> str:
     for row in rows:
         lines += [f"### {row['run']} ({row['split']} split, {row['clips']} clips, {row['samples']} samples each, "
                   f"{row.get('path_samples', row['samples'])} per style along each path, "
-                  f"temperature {row['temperature']}; paths from {row.get('path_start', 'mean')})", "",
+                  f"temperature {row['temperature']}; paths from {row.get('path_start', 'mean')}"
+                  + (", at " + ", ".join(f"{k} {v:.2f}" for k, v in row["path_speeds"].items()) + " m/s"
+                     if "path_speeds" in row else "") + ")", "",
                   "| style | judge on real | on samples, clips' controls | on samples, paths | ratio (controls / paths) "
                   "| skating | stance | jerk | paths: stance | paths: skating |", "|---|---|---|---|---|---|---|---|---|---|"]
         for style, r in row["per_style"].items():
