@@ -25,6 +25,7 @@ import numpy as np
 
 from ..data import dataset as D
 from ..data.features import place_poses
+from ..data.starts import style_starts
 from ..models import registry
 from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
@@ -92,8 +93,6 @@ def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarr
         return f"walk ({saved['clip']}, frame {saved['first_frame']})", saved["pose_vectors"]
     per_style = {s: run.start(s) for s in D.STYLES}
     if len({p["clip"] for p in per_style.values()}) == 1:  # a run saved without per-style starts
-        from ..training.data import style_starts
-
         found = style_starts(D.load_split("train", data_dir, cfg.features), cfg.model.tau)
         per_style = {s: found.get(s, saved) for s in D.STYLES}
     return ("each style's own walk (" + ", ".join(p["clip"] for p in per_style.values()) + ")",
