@@ -14,6 +14,7 @@ import pytest
 
 from moglow_jax import cli
 from moglow_jax.data.dataset import STYLES
+from moglow_jax.evaluation.paths import SPEEDS
 from moglow_jax.evaluation.style_eval import _styles_rollout, path_start_poses, style_walk_speeds
 from moglow_jax.models import moglow as mg
 from moglow_jax.runs import Run
@@ -92,7 +93,7 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         for r in style["per_style"].values():
             assert 0.0 <= r["sample_accuracy_paths"] <= 1.0
             assert 0.0 <= r["paths"]["stance_fraction"] <= 1.0 and np.isfinite(r["paths"]["jerk_ms3"])
-        assert style["path_speeds"] == {name: 1.2 for name in STYLES}
+        assert style["path_speeds"] == {name: SPEEDS["walk"] for name in STYLES}  # the constant itself, not computed
         # Each style's path samples start from a training walk of that style, as `sample --style` does; with
         # start="walk" every style starts from the run's one walk.
         saved = json.loads((run / "start.json").read_text())
@@ -141,7 +142,7 @@ def test_style_walk_speeds_are_each_styles_median_walking_speed():
              clip("elderly", "run", 0.2), clip("active", "walk", 0.08)]
     speeds = style_walk_speeds(clips, fps=20.0)
     np.testing.assert_allclose([speeds["elderly"], speeds["active"]], [0.8, 1.6], rtol=1e-9)  # runs ignored
-    assert speeds["normal"] == 1.2  # no walks of that style: the walking path speed
+    assert speeds["normal"] == SPEEDS["walk"]  # no walks of that style: the walking path speed, the constant itself
 
 
 @pytest.mark.parametrize("controls", [True, False])
