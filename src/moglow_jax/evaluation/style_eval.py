@@ -144,16 +144,16 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         speeds = (style_walk_speeds(clips, cfg.fps) if path_speed == "style"
                   else {style: SPEEDS["walk"] for style in D.STYLES})
         path_worlds = {s: [] for s in D.STYLES}
+        sampled_frames = slice(m.tau, path_frames + m.tau)  # not the start frames
         for route in path_names:
             made = [P.make_path(route, path_frames + m.tau + m.lookahead, cfg.fps, speeds[style], None,
                                 cfg.root_sigma_s, cfg.heading_sigma_s) for style in D.STYLES]
             controls = np.stack([c for _, c in made])
             poses = rollout(normaliser, controls)
-            judged = [(poses[i * per_path + s][m.tau :], controls[i, m.tau : path_frames + m.tau], style)
+            judged = [(poses[i * per_path + s][m.tau :], controls[i, sampled_frames], style)
                       for i, style in enumerate(D.STYLES) for s in range(per_path)]
             along_paths[route] = judge.judge_clips(judged)
             for i, style in enumerate(D.STYLES):
-                sampled_frames = slice(m.tau, path_frames + m.tau)  # not the start frames
                 path_worlds[style] += [place_poses(poses[i * per_path + s][sampled_frames], made[i][0][sampled_frames])
                                        for s in range(per_path)]
         per_style = {}
