@@ -12,6 +12,7 @@ import pytest
 
 from moglow_jax.flows import LULinear
 from moglow_jax.models import moglow as mg
+from moglow_jax.models.foot_carry import FootCarry
 
 from .helpers import perturb
 
@@ -49,12 +50,18 @@ VARIANTS = {
     "exp_scale_no_past": replace(TINY, scale_kind="exp", tau=0),
     "spline_student_t": replace(TINY, network="gru", transformer="spline", spline_bins=4, spline_bound=3.0,
                                 base="student_t", base_df=3.0),
+    # Two carried joints (features 0-2 and 3-5) sharing the contact feature 6.
+    "foot_carry": replace(TINY, network="gtcn", num_layers=3, carry=FootCarry(
+        ((0, 1, 2), (3, 4, 5)), (6, 6), ((0.1, 0.9, -0.1), (0.2, 0.1, 0.3)), ((0.2, 0.05, 0.3), (0.25, 0.04, 0.2)),
+        (0.4, 0.4), (0.5, 0.5), ((0.1, 0.5, 0.2), (0.3, 0.2, 0.05)), ((0.6, 0.9, 0.7), (0.8, 0.5, 0.4)),
+        (0.0, 0.05, 0.0), (0.01, 0.02, 0.03))),
 }
 
 
 # Every conditioner's one-frame passes equal its whole-sequence pass (test_sequence.py); here the model's windows,
 # conditioning and state handling on top of them.
-@pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past", "spline_student_t"])
+@pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past", "spline_student_t",
+                                  "foot_carry"])
 def test_scanned_nll_equals_streaming_evaluation(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg)
@@ -67,7 +74,7 @@ def test_scanned_nll_equals_streaming_evaluation(name):
     np.testing.assert_allclose(scanned, streamed, rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global", "spline_student_t"])
+@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global", "spline_student_t", "foot_carry"])
 def test_sample_from_latents_then_encode_returns_latents(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg, frames=15)

@@ -34,6 +34,7 @@ case "${1:-rows}" in
       [previous_control]="--set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125"
       [lookahead]="--set lookahead=5"
       [smoother_control]="--set root_sigma_s=0.5 --set heading_sigma_s=0.5"
+      [foot_carry]="--set foot_carry=true"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do

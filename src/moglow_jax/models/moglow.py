@@ -12,7 +12,9 @@ from :mod:`moglow_jax.flows`, ``Stack(Chain([ActNorm, LULinear, AffineCoupling])
 (a 2-layer LSTM by default; :mod:`moglow_jax.flows.sequence_conditioners`) whose state carries across time,
 then a zero-initialised linear layer giving shift (even outputs) and raw scale (odd outputs). This module
 assembles windows, initialisation, the likelihood and the samplers around that flow; every function takes
-``flow=`` to run another one (your own coupling or conditioner: ``flow(cfg, coupling=...)``).
+``flow=`` to run another one (your own coupling or conditioner: ``flow(cfg, coupling=...)``). With
+``cfg.carry`` set, a fixed conditional affine map follows the flow (:mod:`.foot_carry`: a foot joint that was
+planted is predicted to stay where it was in the world); its log-determinant is part of the likelihood.
 
 Windows: ``poses`` and ``controls`` of ``N`` frames predict frames ``tau .. N - 1 - lambda``
 (``T = N - tau - lambda`` frames); recurrent states start at zero at the first predicted frame.
@@ -46,9 +48,10 @@ from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
 from .windows import conditioning, dropout_mask
 
 __all__ = [
-    "MoGlowConfig", "PRESETS", "STEP_NAMES", "StreamState", "generation_plan", "conditioning", "count_parameters", "dropout_mask",
-    "encode", "flow", "frame_log_likelihood", "generate_from_latent", "init", "initial_state", "log_prob_step",
-    "make_sampler", "nll", "preset", "sample", "sample_from_latents", "step", "upgrade_params",
+    "MoGlowConfig", "PRESETS", "STEP_NAMES", "StreamState", "carry_generate", "carry_normalise", "conditioning",
+    "count_parameters", "dropout_mask", "encode", "flow", "frame_log_likelihood", "generate_from_latent",
+    "generation_plan", "init", "initial_state", "log_prob_step", "make_sampler", "nll", "preset", "sample",
+    "sample_from_latents", "step", "upgrade_params",
 ]
 
 Array = jax.Array
@@ -122,7 +125,7 @@ def init(cfg: MoGlowConfig, key: Array, poses: Array, controls: Array, global_co
     poses, controls, global_cond = windows.check_window(cfg, poses, controls, global_cond)
     x = poses[:, cfg.tau : poses.shape[1] - cfg.lookahead].astype(dtype)
     cond = conditioning(cfg, poses, controls, global_cond).astype(dtype)
-    return _flow(cfg, flow).init(key, _time_major(x), _time_major(cond))
+    return _flow(cfg, flow).init(key, _time_major(carry_normalise(cfg, x, cond)[0]), _time_major(cond))
 
 
 def upgrade_params(params):
@@ -152,6 +155,23 @@ def count_parameters(params) -> int:
     return total
 
 
+def carry_normalise(cfg: MoGlowConfig, x: Array, cond: Array) -> tuple[Array, Array]:
+    """``((x - mu) / sigma, -sum(log sigma))`` of the foot carry (:mod:`.foot_carry`): what the flow models, and the
+    carry's log-determinant per frame; ``(x, 0)`` for a model without one."""
+    if cfg.carry is None:
+        return x, jnp.zeros((), x.dtype)
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim)
+    return (x - mu) * jnp.exp(-log_sigma), -jnp.sum(log_sigma, axis=-1)
+
+
+def carry_generate(cfg: MoGlowConfig, y: Array, cond: Array) -> Array:
+    """``mu + sigma * y``: the pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`)."""
+    if cfg.carry is None:
+        return y
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim)
+    return mu + jnp.exp(log_sigma) * y
+
+
 # ---------------------------------------------------------------------------------------- likelihood
 
 
@@ -159,8 +179,9 @@ def normalise_window(cfg: MoGlowConfig, params, x: Array, cond: Array, cond_is_d
     """``(z, log_det)``, each ``(batch, T, .)``, of the predicted frames ``x`` given ``cond``: the flow's
     whole-sequence normalising pass. ``cond_is_data``: the caller has stopped ``cond``'s gradient (training)."""
     f = _flow(cfg, flow, context_is_data=cond_is_data)
+    x, carry_log_det = carry_normalise(cfg, x, cond)
     z, log_det = f.inverse(params, _time_major(x), _time_major(cond))
-    return _time_major(z), _time_major(log_det)
+    return _time_major(z), _time_major(log_det) + carry_log_det
 
 
 def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None,
@@ -273,6 +294,7 @@ def generate_from_latent(cfg: MoGlowConfig, params, state: StreamState, control,
     if plan is None:
         plan = generation_plan(cfg, params, flow=flow)
     pose, _, conditioner = f.forward_step(params if plan is False else plan, state.conditioner, z, cond)
+    pose = carry_generate(cfg, pose, cond)
     return pose, _advance(state, conditioner, pose, controls)
 
 
@@ -309,8 +331,9 @@ def log_prob_step(cfg: MoGlowConfig, params, state: StreamState, pose, control, 
     if pose.shape != state.poses.shape[:1] + (cfg.pose_dim,):
         raise ValueError(f"MoGlow: pose must have shape ({state.poses.shape[0]}, {cfg.pose_dim}), got {pose.shape}")
     cond, controls = windows.frame_cond(state.history, control)
-    z, log_det, conditioner = f.inverse_step(params, state.conditioner, pose, cond)
-    return _base(cfg, base).log_prob(z) + log_det, z, _advance(state, conditioner, pose, controls)
+    y, carry_log_det = carry_normalise(cfg, pose, cond)
+    z, log_det, conditioner = f.inverse_step(params, state.conditioner, y, cond)
+    return _base(cfg, base).log_prob(z) + log_det + carry_log_det, z, _advance(state, conditioner, pose, controls)
 
 
 # ------------------------------------------------------------------------------------------- sampling

@@ -9,6 +9,7 @@ import jax
 
 from ..flows import distributions, sequence_conditioners, transformers
 from . import windows
+from .foot_carry import FootCarry
 
 Array = jax.Array
 
@@ -43,8 +44,16 @@ class MoGlowConfig:
     #: (:func:`moglow_jax.flows.sequence_conditioners.lstm.lstm_layer`); the same derivatives as autodiff to float
     #: rounding. It has no forward-mode rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
     fused_backward: bool = True
+    #: Each foot joint in contact in the previous frame is predicted to stay where it was in the world, and the flow
+    #: models the frame relative to that (:mod:`moglow_jax.models.foot_carry`); None: no carry. Built from the data's
+    #: normaliser by training (``foot_carry=true``) and saved with the run.
+    carry: FootCarry | None = None
 
     def __post_init__(self):
+        if isinstance(self.carry, dict):  # from config.json
+            object.__setattr__(self, "carry", FootCarry(**self.carry))
+        if self.carry is not None and self.tau < 1:
+            raise ValueError("MoGlowConfig: a foot carry reads the previous pose, so it needs tau >= 1")
         for name in ("pose_dim", "control_dim", "flow_steps", "hidden", "num_layers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"MoGlowConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -49,6 +49,9 @@ class TrainConfig:
     root_sigma_s: float = 0.2
     #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
     foot_contacts: bool = True
+    #: MoGlow only: each foot joint in contact in the previous frame is predicted to stay where it was in the world
+    #: (models.foot_carry); the model's ``carry`` is built from the training data's normaliser and saved with the run.
+    foot_carry: bool = False
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import numpy as np
 
 from ..data import dataset as D
 from ..data.starts import style_starts, walking_start
 from ..models import registry
+from ..models.foot_carry import FootCarry
 from ..runs.config import TrainConfig
 
 
@@ -19,8 +22,9 @@ def without_styles(files: list, styles: tuple[str, ...]) -> list:
 
 
 def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | None = None):
-    """Training sampler (this process's shard), validation windows, the normaliser and the sampling start
-    (:func:`walking_start`, autoregressive models; else None)."""
+    """Training sampler (this process's shard), validation windows, the normaliser, the sampling start
+    (:func:`walking_start`, autoregressive models; else None) and the configuration, whose model holds its foot
+    carry fitted to the training clips when ``foot_carry`` is set and the model has none yet."""
     settings = cfg.features
     train_files = without_styles(D.split_files(data_dir, "train"), cfg.held_out)
     train = D.load_clips(D.spread(train_files, cfg.max_clips), settings)
@@ -38,6 +42,7 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
         dropped = f" ({int(normaliser.constant.sum())} constant features dropped)" if normaliser.drop_constant else ""
         raise ValueError(f"the data have {normaliser.feature_dim} pose features per frame{dropped} but the model's "
                          f"pose_dim is {cfg.model.pose_dim}: --set pose_dim={normaliser.feature_dim}")
+    cfg = with_carry(cfg, train, normaliser)
     multiple = spec.frame_multiple(cfg.model)
     if cfg.window_frames % multiple:
         raise ValueError(f"window_frames={cfg.window_frames} must be a multiple of {multiple} for {cfg.model_type}")
@@ -47,7 +52,18 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     val_windows = D.all_windows(val, normaliser, window)
     n = min(cfg.val_windows, len(val_windows["poses"]))
     val_windows = {k: v[:n] for k, v in val_windows.items()}
-    return sampler, val_windows, normaliser, start
+    return sampler, val_windows, normaliser, start, cfg
+
+
+def with_carry(cfg: TrainConfig, train: list, normaliser: D.Normaliser) -> TrainConfig:
+    """``cfg`` with a foot carry (:class:`FootCarry`) fitted to the training clips when ``foot_carry`` is set and the
+    model has none; a setting that cannot have one is an error naming why."""
+    if not cfg.foot_carry or getattr(cfg.model, "carry", None) is not None:
+        return cfg
+    if cfg.model_type != "moglow":
+        raise ValueError(f"foot_carry=true is a MoGlow setting; model_type {cfg.model_type!r} has no carry")
+    carry = FootCarry.fit([c.features for c in train], normaliser, train[0].features.skeleton.pose_joints)
+    return replace(cfg, model=replace(cfg.model, carry=carry))
 
 
 def model_batch(cfg: TrainConfig, raw: dict) -> dict:

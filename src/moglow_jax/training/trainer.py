@@ -12,6 +12,7 @@ import math
 import signal
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -34,21 +35,24 @@ class TrainingError(RuntimeError):
 
 
 def _open_run(cfg: TrainConfig, run: Run, data_dir, resume: bool):
-    """Check the run directory against ``resume`` and prepare the data (the saved normaliser on resume)."""
+    """Check the run directory against ``resume`` and prepare the data (the saved normaliser and foot carry on
+    resume); returns the configuration with its model's foot carry, the sampler and the validation windows."""
     normaliser = None
     if resume:
         saved = run.config()
+        if cfg.foot_carry and getattr(saved.model, "carry", None) is not None:
+            cfg = replace(cfg, model=replace(cfg.model, carry=saved.model.carry))
         if saved.to_dict() != cfg.to_dict():
             raise TrainingError(f"--resume: the configuration differs from {run.path / 'config.json'}; "
                                 f"resume with the saved one")
         normaliser = run.normaliser()
     elif run.has_checkpoints():
         raise TrainingError(f"{run.path} already holds checkpoints: pass --resume to continue, or choose a new --run")
-    sampler, val_windows, normaliser, start = prepare_data(cfg, data_dir, normaliser)
+    sampler, val_windows, normaliser, start, cfg = prepare_data(cfg, data_dir, normaliser)
     if jax.process_index() == 0:
         rig = capture_rig(D.split_files(data_dir, "train")[0])
         run.create(cfg, normaliser, rig.pose_joints, rig.pose_parents(), rig, start)
-    return sampler, val_windows
+    return cfg, sampler, val_windows
 
 
 class _Checkpointer:
@@ -115,7 +119,7 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
         raise TrainingError(f"{run_dir}: a run pinned at a step (@{run.step}) is read-only; train into the run "
                             f"directory itself ({run.path})")
     primary = jax.process_index() == 0
-    sampler, val_windows = _open_run(cfg, run, data_dir, resume)
+    cfg, sampler, val_windows = _open_run(cfg, run, data_dir, resume)
     devices = jax.devices()
     if cfg.batch_size % len(devices):
         raise TrainingError(f"batch_size {cfg.batch_size} must divide evenly over {len(devices)} devices")

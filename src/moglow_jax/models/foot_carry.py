@@ -1,0 +1,138 @@
+"""Foot carry: each foot joint in contact in the previous frame is predicted to stay where it was in the world.
+
+In the root's local frame a planted foot moves backwards by exactly the root's motion. For a joint ``p`` (local
+``(x, y, z)`` in metres, :mod:`moglow_jax.data.features`) of frame ``t - 1`` and the control ``c_t = (lateral,
+forward, dtheta)``, the same world point seen from root ``t`` is
+
+    q = R(dtheta)^T (p - (lateral, 0, forward)),     R(a)^T (x, z) = (cos a x - sin a z,  sin a x + cos a z),  q_y = p_y
+
+MoGlow with a carry puts a conditional affine map after its flow ``f`` (per carried feature, in normalised units),
+weighted by the joint's own contact in the previous frame, ``w = clip(contact_{t-1}, 0, 1)``::
+
+    x_t = mu_t + sigma_t * f(z_t | cond_t),     mu_t = w * q + (1 - w) * p,     sigma_t = s_planted ** w * s_swing ** (1 - w)
+
+A planted joint (``w = 1``) is predicted to stand still in the world, a swinging one (``w = 0``) to keep its place in
+the root's frame, and the flow models the departure from that prediction, divided by its spread over the training
+data's planted or swinging frames (``s_planted``, ``s_swing``: statistics saved with the model), so at unit scale in
+both cases. Every other feature passes unchanged. ``mu_t`` and ``sigma_t`` depend only on ``cond_t`` (the previous
+pose and the current control), so the likelihood stays exact: the normalising direction adds ``-sum(log sigma_t)``
+to the flow's log-determinant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import jax.numpy as jnp
+import numpy as np
+
+#: The joints carried, each paired with its own contact feature (:data:`moglow_jax.data.features.CONTACT_JOINTS`).
+CARRIED_JOINTS = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")
+AXES = ("x", "y", "z")
+
+
+def carried_position(xp, p, control):
+    """``q`` ``(..., J, 3)`` from the previous local positions ``p`` ``(..., J, 3)`` and the controls ``(..., 3)``
+    (metres, radians; ``xp``: numpy or jax.numpy)."""
+    lateral, forward, dtheta = control[..., None, 0], control[..., None, 1], control[..., None, 2]
+    c, s = xp.cos(dtheta), xp.sin(dtheta)
+    qx, qz = p[..., 0] - lateral, p[..., 2] - forward
+    return xp.stack([c * qx - s * qz, p[..., 1], s * qx + c * qz], axis=-1)
+
+
+@dataclass(frozen=True)
+class FootCarry:
+    """Where the carried joints' features are in the model's pose vector, their normalisation and spreads.
+
+    Per carried joint: ``index`` its model features ``(x, y, z)``, ``contact_index`` its contact feature, ``mean``
+    and ``std`` the normaliser's statistics of its coordinates, ``contact_mean`` and ``contact_std`` those of its
+    contact, ``planted_scale`` and ``swing_scale`` (``s_planted``, ``s_swing``: normalised units, per coordinate);
+    ``control_mean``, ``control_std``: of
+    ``(lateral, forward, dtheta)``.
+    """
+
+    index: tuple[tuple[int, int, int], ...]
+    contact_index: tuple[int, ...]
+    mean: tuple[tuple[float, float, float], ...]
+    std: tuple[tuple[float, float, float], ...]
+    contact_mean: tuple[float, ...]
+    contact_std: tuple[float, ...]
+    planted_scale: tuple[tuple[float, float, float], ...]
+    swing_scale: tuple[tuple[float, float, float], ...]
+    control_mean: tuple[float, float, float]
+    control_std: tuple[float, float, float]
+
+    def __post_init__(self):
+        # From JSON lists become tuples, so the configuration stays hashable.
+        for f in fields(self):
+            cast = int if f.name.endswith("index") else float
+            value = np.asarray(getattr(self, f.name), dtype=np.float64)
+            tup = tuple(tuple(cast(v) for v in row) for row in value) if value.ndim == 2 else tuple(cast(v) for v in value)
+            object.__setattr__(self, f.name, tup)
+        n = len(self.index)
+        per_joint = ("index", "mean", "std", "planted_scale", "swing_scale")
+        if n == 0 or any(np.shape(getattr(self, k)) != (n, 3) for k in per_joint) or any(
+                len(getattr(self, k)) != n for k in ("contact_index", "contact_mean", "contact_std")):
+            raise ValueError(f"FootCarry: every carried joint needs 3 coordinate features and a contact, with their "
+                             f"statistics; got shapes { {f.name: np.shape(getattr(self, f.name)) for f in fields(self)} }")
+        if len(self.control_mean) != 3 or len(self.control_std) != 3:
+            raise ValueError("FootCarry: the control has 3 features (lateral, forward, dtheta)")
+        if min(min(row) for row in self.planted_scale + self.swing_scale) <= 0:
+            raise ValueError(f"FootCarry: the scales must be positive, got {self.planted_scale}, {self.swing_scale}")
+
+    @classmethod
+    def fit(cls, features, normaliser, pose_joints) -> FootCarry:
+        """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
+        joints are ``pose_joints``, with ``planted_scale`` measured on ``features`` (the training clips'
+        :class:`~moglow_jax.data.features.Features`). A skeleton without the carried joints or contacts, or with
+        their features dropped as constant, is an error naming what is missing."""
+        joints = list(pose_joints)
+        missing = [n for n in CARRIED_JOINTS if n not in joints]
+        if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
+            raise ValueError(f"foot_carry needs the joints {', '.join(CARRIED_JOINTS)} and their foot contacts in the "
+                             f"pose; missing joints: {missing or 'none'}, contacts: {normaliser.num_contacts} "
+                             f"(set foot_contacts=true, or foot_carry=false)")
+        full = np.array([[3 * joints.index(n) + a for a in range(3)] for n in CARRIED_JOINTS])
+        contact = len(normaliser.pose_mean) - len(CARRIED_JOINTS) + np.arange(len(CARRIED_JOINTS))
+        if not normaliser.modelled[np.concatenate([full.ravel(), contact])].all():
+            raise ValueError("foot_carry: the carried joints' features are constant in the training data and dropped "
+                             "(constant_features=drop); use constant_features=jitter")
+        model_index = np.cumsum(normaliser.modelled) - 1  # full feature index -> the model's index
+        joint_index = [joints.index(n) for n in CARRIED_JOINTS]
+        planted, swing = [], []  # departures from the prediction, metres, NaN where the other case holds
+        for f in features:
+            p, x = f.poses[:-1, joint_index], f.poses[1:, joint_index]
+            down = (f.contacts[:-1] > 0.5)[..., None]
+            planted.append(np.where(down, x - carried_position(np, p, f.controls[1:]), np.nan))
+            swing.append(np.where(down, np.nan, x - p))
+        spreads = []
+        for name, d in (("planted", planted), ("swinging", swing)):
+            d = np.concatenate(d)
+            if (~np.isnan(d[..., 0])).sum(0).min() < 2:
+                raise ValueError(f"foot_carry: the training clips have fewer than 2 {name} frames of some carried joint")
+            spreads.append(np.sqrt(np.nanmean(d**2, axis=0)))  # (J, 3), about zero
+        std = normaliser.pose_std[full]
+        return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
+                   normaliser.pose_mean[contact], normaliser.pose_std[contact], np.maximum(spreads[0] / std, 1e-3),
+                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std)
+
+    def affine(self, cond, pose_dim: int, tau: int, control_dim: int):
+        """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, from ``cond_t`` ``(..., cond_dim)``
+        (the layout of :func:`moglow_jax.models.windows.conditioning`: the previous pose is its ``tau``-th pose
+        slot, the current control its ``tau + 1``-th control slot); 0 outside the carried features."""
+        dtype = cond.dtype
+        const = lambda v: jnp.asarray(v, dtype)
+        prev = cond[..., (tau - 1) * pose_dim : tau * pose_dim]
+        offset = tau * pose_dim + tau * control_dim
+        control = cond[..., offset : offset + 3] * const(self.control_std) + const(self.control_mean)
+        index = np.asarray(self.index)
+        p = prev[..., index] * const(self.std) + const(self.mean)  # (..., J, 3) metres
+        w = jnp.clip(prev[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean), 0.0, 1.0)
+        q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
+        w = w[..., None]
+        mu = prev[..., index] + w * (q - prev[..., index])
+        log_sigma = w * jnp.log(const(self.planted_scale)) + (1 - w) * jnp.log(const(self.swing_scale))
+        flat = index.ravel().tolist()
+        zeros = jnp.zeros(cond.shape[:-1] + (pose_dim,), dtype)
+        shape = cond.shape[:-1] + (index.size,)
+        return zeros.at[..., flat].set(mu.reshape(shape)), zeros.at[..., flat].set(log_sigma.reshape(shape))

@@ -1,0 +1,132 @@
+"""The foot carry: its prediction keeps planted feet still in the world, it is saved with a run, and a run trained
+with it resumes and samples."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moglow_jax import cli
+from moglow_jax.data import dataset as D
+from moglow_jax.data import features as F
+from moglow_jax.models import moglow as mg
+from moglow_jax.models.foot_carry import CARRIED_JOINTS, FootCarry
+from moglow_jax.runs import Run, build_config
+from moglow_jax.runs.config import TrainConfig
+from moglow_jax.training import trainer
+
+CLIPS = ["dataset-2_walk_normal_001", "dataset-2_walk-turn-left_normal_003", "dataset-2_walk_elderly_002"]
+
+
+@pytest.fixture(scope="module")
+def real(data_dir, feature_cache):
+    os.environ["MOGLOW_CACHE"] = str(feature_cache)
+    clips = D.load_clips([data_dir / "ds2" / f"{name}.bvh.gz" for name in CLIPS])
+    normaliser = D.Normaliser.fit(clips)
+    carry = FootCarry.fit([c.features for c in clips], normaliser, clips[0].features.skeleton.pose_joints)
+    cfg = mg.preset("demo", pose_dim=normaliser.feature_dim, carry=carry)
+    yield clips, normaliser, cfg
+    os.environ.pop("MOGLOW_CACHE", None)
+
+
+def _affine(cfg, normaliser, clip):
+    """The carry's ``mu`` in metres (0 outside the carried features) and ``log_sigma``, for every predicted frame."""
+    x = normaliser.poses(clip.features.pose_vectors())[None]
+    u = normaliser.controls(clip.features.controls)[None]
+    cond = mg.conditioning(cfg, jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32), jnp.zeros((1, 0)))
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim)
+    return np.asarray(mu, np.float64)[0] * normaliser.pose_std + normaliser.pose_mean, np.asarray(log_sigma)[0]
+
+
+def test_a_planted_joint_is_predicted_at_its_previous_world_position(real):
+    """Independent of the carry's own algebra: its prediction for each joint in contact, placed on the current root
+    (features.place_poses), is that joint's previous world position (to float32 rounding); for a joint not in contact
+    it is the previous local position; every other feature is left to the flow (sigma 1)."""
+    clips, normaliser, cfg = real
+    tau, joints = cfg.tau, clips[0].features.skeleton.pose_joints
+    for clip in clips:
+        f = clip.features
+        mu, log_sigma = _affine(cfg, normaliser, clip)
+        predicted = mu[:, : 3 * len(joints)].reshape(-1, len(joints), 3)
+        world_before = F.place_poses(f.poses[tau - 1 : -1], f.root[tau - 1 : -1])
+        world_predicted = F.place_poses(predicted, f.root[tau:])
+        for j, name in enumerate(CARRIED_JOINTS):
+            k = joints.index(name)
+            planted = f.contacts[tau - 1 : -1, j] > 0.5
+            assert planted.sum() > 10 and (~planted).sum() > 10
+            np.testing.assert_allclose(world_predicted[planted, k], world_before[planted, k], atol=2e-4)
+            got = log_sigma[planted][:, 3 * k : 3 * k + 3]
+            np.testing.assert_allclose(got, np.broadcast_to(np.log(cfg.carry.planted_scale[j]), got.shape), rtol=1e-5)
+            np.testing.assert_allclose(predicted[~planted, k], f.poses[tau - 1 : -1][~planted, k], atol=2e-4)
+            got = log_sigma[~planted][:, 3 * k : 3 * k + 3]
+            np.testing.assert_allclose(got, np.broadcast_to(np.log(cfg.carry.swing_scale[j]), got.shape), rtol=1e-4)
+        others = np.ones(cfg.pose_dim, bool)
+        others[np.ravel(cfg.carry.index)] = False
+        np.testing.assert_allclose(log_sigma[:, others], 0.0, atol=1e-7)
+
+
+def test_the_carry_predicts_planted_feet_far_better_than_the_previous_pose(real):
+    """On real walks a planted joint moves about 7 cm per frame in the root's frame; the carry's prediction is
+    within a few millimetres (the median over the three clips' contact frames), and the planted spread it scales
+    by is a small fraction of the swinging spread in each horizontal coordinate."""
+    clips, normaliser, cfg = real
+    before, after = [], []
+    for clip in clips:
+        f = clip.features
+        mu, _ = _affine(cfg, normaliser, clip)
+        x = f.pose_vectors()
+        for j, name in enumerate(CARRIED_JOINTS):
+            planted = f.contacts[cfg.tau - 1 : -1, j] > 0.5
+            cols = [3 * f.skeleton.pose_joints.index(name), 3 * f.skeleton.pose_joints.index(name) + 2]
+            before.append(np.linalg.norm((x[cfg.tau :, cols] - x[cfg.tau - 1 : -1, cols])[planted], axis=-1))
+            after.append(np.linalg.norm((x[cfg.tau :, cols] - mu[:, cols])[planted], axis=-1))
+    before, after = np.median(np.concatenate(before)), np.median(np.concatenate(after))
+    assert before > 0.03 and after < 0.1 * before, (before, after)
+    planted, swing = np.asarray(cfg.carry.planted_scale), np.asarray(cfg.carry.swing_scale)
+    assert (planted[:, [0, 2]] < 0.25 * swing[:, [0, 2]]).all(), (planted, swing)
+
+
+def test_carry_config_round_trips_and_bad_layouts_are_named(real):
+    _, normaliser, cfg = real
+    train_cfg = TrainConfig(model=cfg, preset="demo", foot_carry=True)
+    loaded = TrainConfig.from_dict(json.loads(json.dumps(train_cfg.to_dict())))
+    assert loaded == train_cfg and hash(loaded.model) == hash(cfg)
+    with pytest.raises(ValueError, match="Toes_R"):
+        FootCarry.fit([c.features for c in real[0]], normaliser, [n for n in F.BANDAI_PARENTS if n != "Toes_R"] + ["X"])
+    no_contacts = D.Normaliser(normaliser.pose_mean[:-4], normaliser.pose_std[:-4], normaliser.control_mean,
+                               normaliser.control_std)
+    with pytest.raises(ValueError, match="foot_contacts=true"):
+        FootCarry.fit([c.features for c in real[0]], no_contacts, list(F.BANDAI_PARENTS))
+    with pytest.raises(ValueError, match="tau >= 1"):
+        mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
+
+
+QUICK = ["steps=4", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "flow_steps=2", "val_every=2",
+         "val_windows=8", "checkpoint_every=2", "log_every=1", "warmup=2"]
+
+
+def test_a_run_with_the_carry_trains_resumes_and_samples(data_dir, feature_cache, tmp_path):
+    os.environ["MOGLOW_CACHE"] = str(feature_cache)
+    try:
+        cfg = build_config("tiny", [*QUICK, "foot_carry=true"])
+        run = tmp_path / "run"
+        part = trainer.train(cfg, run, data_dir, progress=False, stop_after=2)
+        assert part["status"] == "interrupted"
+        saved = Run(run).config()
+        assert saved.model.carry is not None and saved.foot_carry
+        assert saved.model.carry.contact_index == (63, 64, 65, 66)
+        rest = trainer.train(cfg, run, data_dir, progress=False, resume=True)
+        assert rest["status"] == "finished" and rest["step"] == 4
+        out = tmp_path / "sample"
+        assert cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "straight", "--frames", "30",
+                         "--render-frames", "0", "--samples", "1"]) == 0
+        assert np.isfinite(np.load(out / "samples.npz")["world_positions"]).all()
+        with pytest.raises(ValueError, match="MoGlow setting"):
+            trainer.train(build_config("tiny", ["steps=2", "max_clips=8", "foot_carry=true", "model_type=lstm_mse"]),
+                          tmp_path / "b", data_dir, progress=False)
+    finally:
+        os.environ.pop("MOGLOW_CACHE", None)
