@@ -33,57 +33,58 @@ def real(data_dir, feature_cache):
     os.environ.pop("MOGLOW_CACHE", None)
 
 
-def _affine(cfg, normaliser, clip):
-    """The carry's ``mu`` in metres (0 outside the carried features) and ``log_sigma``, for every predicted frame."""
+def _carried(cfg, normaliser, clip):
+    """The carry's ``q`` in metres (recovered from ``mu = (1 - r) q``; 0 outside the carried features) and
+    ``log r``, for every predicted frame of the clip."""
     x = normaliser.poses(clip.features.pose_vectors())[None]
     u = normaliser.controls(clip.features.controls)[None]
-    cond = mg.conditioning(cfg, jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32), jnp.zeros((1, 0)))
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim)
-    return np.asarray(mu, np.float64)[0] * normaliser.pose_std + normaliser.pose_mean, np.asarray(log_sigma)[0]
+    cond = mg.conditioning(cfg, jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64), jnp.zeros((1, 0)))
+    mu, log_r = (np.asarray(a, np.float64)[0] for a in cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim))
+    shrink = -np.expm1(log_r)
+    q = np.divide(mu, shrink, out=np.zeros_like(mu), where=np.abs(shrink) > 1e-6)
+    return q * normaliser.pose_std + normaliser.pose_mean, log_r
 
 
-def test_a_planted_joint_is_predicted_at_its_previous_world_position(real):
-    """Independent of the carry's own algebra: its prediction for each joint in contact, placed on the current root
-    (features.place_poses), is that joint's previous world position (to float32 rounding); for a joint not in contact
-    it is the previous local position; every other feature is left to the flow (sigma 1)."""
+def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, x64):
+    """Independent of the carry's own algebra: for each joint in contact the point the carry draws it to, placed on
+    the current root (features.place_poses), is that joint's previous world position, by the factor r saved with
+    the model; joints not in contact and every other feature pass unchanged (mu 0, r 1)."""
     clips, normaliser, cfg = real
     tau, joints = cfg.tau, clips[0].features.skeleton.pose_joints
+    ratio = np.log(np.asarray(cfg.carry.planted_scale) / np.asarray(cfg.carry.swing_scale))
     for clip in clips:
         f = clip.features
-        mu, log_sigma = _affine(cfg, normaliser, clip)
-        predicted = mu[:, : 3 * len(joints)].reshape(-1, len(joints), 3)
+        q, log_r = _carried(cfg, normaliser, clip)
+        predicted = q[:, : 3 * len(joints)].reshape(-1, len(joints), 3)
         world_before = F.place_poses(f.poses[tau - 1 : -1], f.root[tau - 1 : -1])
         world_predicted = F.place_poses(predicted, f.root[tau:])
         for j, name in enumerate(CARRIED_JOINTS):
             k = joints.index(name)
             planted = f.contacts[tau - 1 : -1, j] > 0.5
             assert planted.sum() > 10 and (~planted).sum() > 10
-            np.testing.assert_allclose(world_predicted[planted, k], world_before[planted, k], atol=2e-4)
-            got = log_sigma[planted][:, 3 * k : 3 * k + 3]
-            np.testing.assert_allclose(got, np.broadcast_to(np.log(cfg.carry.planted_scale[j]), got.shape), rtol=1e-5)
-            np.testing.assert_allclose(predicted[~planted, k], f.poses[tau - 1 : -1][~planted, k], atol=2e-4)
-            got = log_sigma[~planted][:, 3 * k : 3 * k + 3]
-            np.testing.assert_allclose(got, np.broadcast_to(np.log(cfg.carry.swing_scale[j]), got.shape), rtol=1e-4)
+            np.testing.assert_allclose(world_predicted[planted, k], world_before[planted, k], atol=1e-9)
+            got = log_r[planted][:, 3 * k : 3 * k + 3]
+            np.testing.assert_allclose(got, np.broadcast_to(ratio[j], got.shape), rtol=1e-9)
+            np.testing.assert_allclose(log_r[~planted][:, 3 * k : 3 * k + 3], 0.0, atol=1e-12)
         others = np.ones(cfg.pose_dim, bool)
         others[np.ravel(cfg.carry.index)] = False
-        np.testing.assert_allclose(log_sigma[:, others], 0.0, atol=1e-7)
+        np.testing.assert_allclose(log_r[:, others], 0.0, atol=1e-12)
 
 
-def test_the_carry_predicts_planted_feet_far_better_than_the_previous_pose(real):
-    """On real walks a planted joint moves about 7 cm per frame in the root's frame; the carry's prediction is
-    within a few millimetres (the median over the three clips' contact frames), and the planted spread it scales
-    by is a small fraction of the swinging spread in each horizontal coordinate."""
+def test_the_carry_predicts_planted_feet_far_better_than_the_previous_pose(real, x64):
+    """On real walks a planted joint moves about 7 cm per frame in the root's frame; the point the carry draws it
+    to is within a few millimetres (the median over the three clips' contact frames), and the factor r is small."""
     clips, normaliser, cfg = real
     before, after = [], []
     for clip in clips:
         f = clip.features
-        mu, _ = _affine(cfg, normaliser, clip)
+        q, _ = _carried(cfg, normaliser, clip)
         x = f.pose_vectors()
         for j, name in enumerate(CARRIED_JOINTS):
             planted = f.contacts[cfg.tau - 1 : -1, j] > 0.5
             cols = [3 * f.skeleton.pose_joints.index(name), 3 * f.skeleton.pose_joints.index(name) + 2]
             before.append(np.linalg.norm((x[cfg.tau :, cols] - x[cfg.tau - 1 : -1, cols])[planted], axis=-1))
-            after.append(np.linalg.norm((x[cfg.tau :, cols] - mu[:, cols])[planted], axis=-1))
+            after.append(np.linalg.norm((x[cfg.tau :, cols] - q[:, cols])[planted], axis=-1))
     before, after = np.median(np.concatenate(before)), np.median(np.concatenate(after))
     assert before > 0.03 and after < 0.1 * before, (before, after)
     planted, swing = np.asarray(cfg.carry.planted_scale), np.asarray(cfg.carry.swing_scale)

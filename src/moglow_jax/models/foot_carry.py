@@ -9,14 +9,16 @@ forward, dtheta)``, the same world point seen from root ``t`` is
 MoGlow with a carry puts a conditional affine map after its flow ``f`` (per carried feature, in normalised units),
 weighted by the joint's own contact in the previous frame, ``w = clip(contact_{t-1}, 0, 1)``::
 
-    x_t = mu_t + sigma_t * f(z_t | cond_t),     mu_t = w * q + (1 - w) * p,     sigma_t = s_planted ** w * s_swing ** (1 - w)
+    x_t = q + r_t * (f(z_t | cond_t) - q) = (1 - r_t) q + r_t f,      r_t = r ** w,      r = s_planted / s_swing
 
-A planted joint (``w = 1``) is predicted to stand still in the world, a swinging one (``w = 0``) to keep its place in
-the root's frame, and the flow models the departure from that prediction, divided by its spread over the training
-data's planted or swinging frames (``s_planted``, ``s_swing``: statistics saved with the model), so at unit scale in
-both cases. Every other feature passes unchanged. ``mu_t`` and ``sigma_t`` depend only on ``cond_t`` (the previous
-pose and the current control), so the likelihood stays exact: the normalising direction adds ``-sum(log sigma_t)``
-to the flow's log-determinant.
+For a swinging joint (``w = 0``) the flow's output is the pose, as without a carry. For a planted one (``w = 1``) the
+flow's output, still a position, is drawn toward ``q`` by the factor ``r``: the spread of a planted joint's motion
+(``x_t - q``) over the spread of a swinging one's (``x_t - x_{t-1}``) in the training data (statistics saved with the
+model), about 0.1. So the flow's usual uncertainty about where a foot is becomes a planted foot's millimetres, and a
+foot lifts only where the flow puts it far from ``q``. The flow always outputs positions, in both cases, so a
+rollout cannot drift away the way a model of the feet's frame-to-frame motion can. Every other feature passes
+unchanged. The map depends only on ``cond_t`` (the previous pose and the current control), so the likelihood stays
+exact: the normalising direction adds ``-sum(log r_t)`` to the flow's log-determinant.
 """
 
 from __future__ import annotations
@@ -117,7 +119,8 @@ class FootCarry:
                    np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std)
 
     def affine(self, cond, pose_dim: int, tau: int, control_dim: int):
-        """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, from ``cond_t`` ``(..., cond_dim)``
+        """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, such that ``x_t = mu + exp(log_sigma) * f``
+        (``mu = (1 - r_t) q``, ``log_sigma = log r_t``), from ``cond_t`` ``(..., cond_dim)``
         (the layout of :func:`moglow_jax.models.windows.conditioning`: the previous pose is its ``tau``-th pose
         slot, the current control its ``tau + 1``-th control slot); 0 outside the carried features."""
         dtype = cond.dtype
@@ -129,9 +132,8 @@ class FootCarry:
         p = prev[..., index] * const(self.std) + const(self.mean)  # (..., J, 3) metres
         w = jnp.clip(prev[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean), 0.0, 1.0)
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
-        w = w[..., None]
-        mu = prev[..., index] + w * (q - prev[..., index])
-        log_sigma = w * jnp.log(const(self.planted_scale)) + (1 - w) * jnp.log(const(self.swing_scale))
+        log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
+        mu = (1 - jnp.exp(log_sigma)) * q
         flat = index.ravel().tolist()
         zeros = jnp.zeros(cond.shape[:-1] + (pose_dim,), dtype)
         shape = cond.shape[:-1] + (index.size,)
