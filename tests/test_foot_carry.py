@@ -102,6 +102,10 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
                                normaliser.control_std)
     with pytest.raises(ValueError, match="foot_contacts=true"):
         FootCarry.fit([c.features for c in real[0]], no_contacts, list(F.BANDAI_PARENTS))
+    # On in the cpu and demo presets, for MoGlow with contacts; off for the other models and without contacts.
+    assert build_config("cpu").foot_carry and build_config("demo").foot_carry and not build_config("paper").foot_carry
+    assert not build_config("cpu", model_type="lstm_gauss").foot_carry
+    assert not build_config("demo", ["foot_contacts=false"]).foot_carry
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

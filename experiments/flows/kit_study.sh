@@ -4,8 +4,8 @@
 #   experiments/flows/kit_study.sh          # one 1,500-step run per row into $RUNS (default ~/runs/kit), resumable
 #   experiments/flows/kit_study.sh held_out # the same three flows trained without one style (HELD_OUT, elderly)
 #
-# Every row is the `base` row of the walking study (ROW_PRESET, default demo: MoGlow's control and the contacts,
-# seed 0) with one setting changed; that row itself is ~/runs/walking/demo-base (experiments/locomotion/walking_study.sh
+# Every row is the `base` row of the walking study as it was before the foot carry (ROW_PRESET, default demo: MoGlow's
+# control and the contacts, foot_carry=false, seed 0) with one setting changed; that row itself is ~/runs/walking/demo-base (experiments/locomotion/walking_study.sh
 # rows). Scored with experiments/locomotion/walking_eval.py on the validation split.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -18,7 +18,7 @@ train() {  # name, then --set arguments
   local name="$1"; shift
   local resume=(); [ -f "$RUNS/$name/config.json" ] && resume=(--resume)
   .venv/bin/moglow-jax train --quiet --preset "$P" --data "$DATA" --run "$RUNS/$name" --cpu-devices "${CPU_DEVICES:-auto}" \
-      --set steps=1500 --set checkpoint_every=500 --set keep_checkpoints=100 "$@" "${resume[@]}"
+      --set steps=1500 --set checkpoint_every=500 --set keep_checkpoints=100 --set foot_carry=false "$@" "${resume[@]}"
 }
 SPLINE=(--set transformer=spline --set spline_bins=8 --set spline_bound=4.0)
 case "${1:-rows}" in

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # The walking study's training runs (each resumable: rerun the script to continue where it stopped).
 #
-#   experiments/locomotion/walking_study.sh main    # the `cpu` recipe on MoGlow's features, to STEPS (default 15,000)
+#   experiments/locomotion/walking_study.sh main    # the `cpu` recipe (with the foot carry), to STEPS (default 15,000)
+#   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
 # The rows use ROW_PRESET (default demo: K 4, H 64, about 3x cheaper than cpu, so that a row fits beside the main
 # run on a 2-core machine); every row differs from the first (`base`: MoGlow's control and the contacts) in one
-# setting.
+# setting. The rows measured before the presets had the foot carry were trained without it (what `no_carry` sets).
 # Runs go to $RUNS (default ~/runs/walking). The rows are then scored by experiments/locomotion/walking_eval.py.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,7 +23,8 @@ train() {  # preset, name, then --set arguments
       --set checkpoint_every=500 --set keep_checkpoints=100 "$@" "${resume[@]}"
 }
 case "${1:-rows}" in
-  main) train cpu main --set steps="${STEPS:-15000}" ;;
+  main) train cpu main-foot_carry --set steps="${STEPS:-15000}" ;;
+  main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -34,14 +36,15 @@ case "${1:-rows}" in
       [previous_control]="--set foot_contacts=false --set root_sigma_s=0 --set heading_sigma_s=0.125"
       [lookahead]="--set lookahead=5"
       [smoother_control]="--set root_sigma_s=0.5 --set heading_sigma_s=0.5"
-      [foot_carry]="--set foot_carry=true"
+      [no_carry]="--set foot_carry=false"
+      [carry_acceleration]="--set foot_carry_swing=acceleration"
     )
-    names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base dropout lstm no_contacts previous_control lookahead smoother_control)
+    names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do
       [ -n "${ROW[$name]+x}" ] || { echo "unknown row '$name' (rows: ${!ROW[*]})" >&2; exit 2; }
       # shellcheck disable=SC2086  # the row's settings are words
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|rows" >&2; exit 2 ;;
 esac

@@ -83,11 +83,15 @@ class FootCarry:
             raise ValueError(f"FootCarry: the scales must be positive, got {self.planted_scale}, {self.swing_scale}")
 
     @classmethod
-    def fit(cls, features, normaliser, pose_joints) -> FootCarry:
+    def fit(cls, features, normaliser, pose_joints, swing: str = "step") -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` measured on ``features`` (the training clips'
-        :class:`~moglow_jax.data.features.Features`). A skeleton without the carried joints or contacts, or with
-        their features dropped as constant, is an error naming what is missing."""
+        :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
+        ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
+        ``r`` balances the flow's uncertainty in the two cases). A skeleton without the carried joints or contacts,
+        or with their features dropped as constant, is an error naming what is missing."""
+        if swing not in ("step", "acceleration"):
+            raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {swing!r}")
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -101,14 +105,16 @@ class FootCarry:
                              "(constant_features=drop); use constant_features=jitter")
         model_index = np.cumsum(normaliser.modelled) - 1  # full feature index -> the model's index
         joint_index = [joints.index(n) for n in CARRIED_JOINTS]
-        planted, swing = [], []  # departures from the prediction, metres, NaN where the other case holds
+        planted, swung = [], []  # departures from the prediction, metres, NaN where the other case holds
+        first = 1 if swing == "step" else 2  # the first frame with a prediction
         for f in features:
-            p, x = f.poses[:-1, joint_index], f.poses[1:, joint_index]
-            down = (f.contacts[:-1] > 0.5)[..., None]
-            planted.append(np.where(down, x - carried_position(np, p, f.controls[1:]), np.nan))
-            swing.append(np.where(down, np.nan, x - p))
+            x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
+            down = (f.contacts[first - 1 : -1] > 0.5)[..., None]
+            planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
+            moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
+            swung.append(np.where(down, np.nan, moved))
         spreads = []
-        for name, d in (("planted", planted), ("swinging", swing)):
+        for name, d in (("planted", planted), ("swinging", swung)):
             d = np.concatenate(d)
             if (~np.isnan(d[..., 0])).sum(0).min() < 2:
                 raise ValueError(f"foot_carry: the training clips have fewer than 2 {name} frames of some carried joint")

@@ -49,9 +49,13 @@ class TrainConfig:
     root_sigma_s: float = 0.2
     #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
     foot_contacts: bool = True
-    #: MoGlow only: each foot joint in contact in the previous frame is predicted to stay where it was in the world
-    #: (models.foot_carry); the model's ``carry`` is built from the training data's normaliser and saved with the run.
+    #: MoGlow only: each foot joint in contact in the previous frame is drawn toward where it stood in the world
+    #: (models.foot_carry); the model's ``carry`` is fitted to the training data and saved with the run. On in the
+    #: ``cpu`` and ``demo`` presets (experiments/locomotion/README.md); runs saved before it load without it.
     foot_carry: bool = False
+    #: The carry's swinging spread (models.foot_carry.FootCarry.fit): "step" (frame-to-frame motion) or
+    #: "acceleration" (departure from constant velocity).
+    foot_carry_swing: str = "step"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -130,10 +134,10 @@ TRAIN_PRESETS = {
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
     # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
-    "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
+    "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
-                 checkpoint_every=500, val_every=500, val_windows=128),
+                 checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True),
     # Seconds: the tests.
     "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
                  checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
@@ -206,6 +210,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
             )
     if model_changes:
         cfg = replace(cfg, model=replace(cfg.model, **model_changes))
+    if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
+        cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
         # The presets' pose_dim follows the features: the joints, and the contacts when they are modelled.
         cfg = replace(cfg, model=replace(cfg.model, pose_dim=JOINT_FEATURES + CONTACT_FEATURES * cfg.foot_contacts))
