@@ -104,8 +104,13 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
         FootCarry.fit([c.features for c in real[0]], no_contacts, list(F.BANDAI_PARENTS))
     # On in the cpu and demo presets, for MoGlow with contacts; off for the other models and without contacts.
     assert build_config("cpu").foot_carry and build_config("demo").foot_carry and not build_config("paper").foot_carry
+    assert build_config("cpu").foot_carry_swing == "acceleration" and build_config("demo").foot_carry_swing == "step"
     assert not build_config("cpu", model_type="lstm_gauss").foot_carry
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry
+    # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).
+    legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
+                                    if k not in ("foot_carry", "foot_carry_swing")})
+    assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The walking study's training runs (each resumable: rerun the script to continue where it stopped).
 #
-#   experiments/locomotion/walking_study.sh main    # the `cpu` recipe (with the foot carry), to STEPS (default 15,000)
+#   experiments/locomotion/walking_study.sh main    # the `cpu` recipe (with its foot carry), to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
@@ -23,7 +23,7 @@ train() {  # preset, name, then --set arguments
       --set checkpoint_every=500 --set keep_checkpoints=100 "$@" "${resume[@]}"
 }
 case "${1:-rows}" in
-  main) train cpu main-foot_carry --set steps="${STEPS:-15000}" ;;
+  main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" ;;
   main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
   rows)
     P="${ROW_PRESET:-demo}"

@@ -53,8 +53,8 @@ class TrainConfig:
     #: (models.foot_carry); the model's ``carry`` is fitted to the training data and saved with the run. On in the
     #: ``cpu`` and ``demo`` presets (experiments/locomotion/README.md); runs saved before it load without it.
     foot_carry: bool = False
-    #: The carry's swinging spread (models.foot_carry.FootCarry.fit): "step" (frame-to-frame motion) or
-    #: "acceleration" (departure from constant velocity).
+    #: The carry's swinging spread (models.foot_carry.FootCarry.fit): "step" (frame-to-frame motion; the ``demo``
+    #: preset) or "acceleration" (departure from constant velocity; the ``cpu`` preset), each chosen on validation.
     foot_carry_swing: str = "step"
     mirror: bool = True
     reverse: bool = True
@@ -134,7 +134,8 @@ TRAIN_PRESETS = {
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
     # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
-    "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True),
+    "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True,
+                foot_carry_swing="acceleration"),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
                  checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True),
@@ -212,6 +213,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, **model_changes))
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
+    if not cfg.foot_carry and "foot_carry_swing" not in dict(pairs):
+        cfg = replace(cfg, foot_carry_swing="step")  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
         # The presets' pose_dim follows the features: the joints, and the contacts when they are modelled.
         cfg = replace(cfg, model=replace(cfg.model, pose_dim=JOINT_FEATURES + CONTACT_FEATURES * cfg.foot_contacts))
