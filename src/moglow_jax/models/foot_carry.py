@@ -18,7 +18,8 @@ model), about 0.1. So the flow's usual uncertainty about where a foot is becomes
 foot lifts only where the flow puts it far from ``q``. The flow always outputs positions, in both cases, so a
 rollout cannot drift away the way a model of the feet's frame-to-frame motion can. Every other feature passes
 unchanged. The map depends only on ``cond_t`` (the previous pose and the current control), so the likelihood stays
-exact: the normalising direction adds ``-sum(log r_t)`` to the flow's log-determinant.
+exact: the normalising direction adds ``-sum(log r_t)`` to the flow's log-determinant. (With data dropout a dropped
+previous pose reads as zeros, the mean pose: the map stays a bijection, but carries nothing useful there.)
 """
 
 from __future__ import annotations

@@ -44,9 +44,9 @@ class MoGlowConfig:
     #: (:func:`moglow_jax.flows.sequence_conditioners.lstm.lstm_layer`); the same derivatives as autodiff to float
     #: rounding. It has no forward-mode rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
     fused_backward: bool = True
-    #: Each foot joint in contact in the previous frame is predicted to stay where it was in the world, and the flow
-    #: models the frame relative to that (:mod:`moglow_jax.models.foot_carry`); None: no carry. Built from the data's
-    #: normaliser by training (``foot_carry=true``) and saved with the run.
+    #: Each foot joint in contact in the previous frame is drawn toward where it stood in the world
+    #: (:mod:`moglow_jax.models.foot_carry`); None: no carry. Fitted to the training data by training
+    #: (``foot_carry=true``) and saved with the run.
     carry: FootCarry | None = None
 
     def __post_init__(self):
