@@ -111,6 +111,8 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
                                     if k not in ("foot_carry", "foot_carry_swing")})
     assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
+    with pytest.raises(ValueError, match="foot_carry_swing"):
+        build_config("cpu", ["foot_carry_swing=velocity"])
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

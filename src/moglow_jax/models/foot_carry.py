@@ -1,4 +1,4 @@
-"""Foot carry: each foot joint in contact in the previous frame is predicted to stay where it was in the world.
+"""Foot carry: each foot joint in contact in the previous frame is drawn toward where it stood in the world.
 
 In the root's local frame a planted foot moves backwards by exactly the root's motion. For a joint ``p`` (local
 ``(x, y, z)`` in metres, :mod:`moglow_jax.data.features`) of frame ``t - 1`` and the control ``c_t = (lateral,
@@ -29,9 +29,10 @@ from dataclasses import dataclass, fields
 import jax.numpy as jnp
 import numpy as np
 
-#: The joints carried, each paired with its own contact feature (:data:`moglow_jax.data.features.CONTACT_JOINTS`).
-CARRIED_JOINTS = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")
-AXES = ("x", "y", "z")
+from ..data.features import CONTACT_JOINTS
+
+#: The joints carried: those with a contact feature, each paired with its own.
+CARRIED_JOINTS = CONTACT_JOINTS
 
 
 def carried_position(xp, p, control):
@@ -50,8 +51,7 @@ class FootCarry:
     Per carried joint: ``index`` its model features ``(x, y, z)``, ``contact_index`` its contact feature, ``mean``
     and ``std`` the normaliser's statistics of its coordinates, ``contact_mean`` and ``contact_std`` those of its
     contact, ``planted_scale`` and ``swing_scale`` (``s_planted``, ``s_swing``: normalised units, per coordinate);
-    ``control_mean``, ``control_std``: of
-    ``(lateral, forward, dtheta)``.
+    ``control_mean``, ``control_std``: of ``(lateral, forward, dtheta)``.
     """
 
     index: tuple[tuple[int, int, int], ...]
@@ -86,8 +86,8 @@ class FootCarry:
     @classmethod
     def fit(cls, features, normaliser, pose_joints, swing: str = "step") -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
-        joints are ``pose_joints``, with ``planted_scale`` measured on ``features`` (the training clips'
-        :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
+        joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
+        clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
         ``r`` balances the flow's uncertainty in the two cases). A skeleton without the carried joints or contacts,
         or with their features dropped as constant, is an error naming what is missing."""
@@ -100,7 +100,7 @@ class FootCarry:
                              f"pose; missing joints: {missing or 'none'}, contacts: {normaliser.num_contacts} "
                              f"(set foot_contacts=true, or foot_carry=false)")
         full = np.array([[3 * joints.index(n) + a for a in range(3)] for n in CARRIED_JOINTS])
-        contact = len(normaliser.pose_mean) - len(CARRIED_JOINTS) + np.arange(len(CARRIED_JOINTS))
+        contact = np.flatnonzero(normaliser.contact)  # in CONTACT_JOINTS order
         if not normaliser.modelled[np.concatenate([full.ravel(), contact])].all():
             raise ValueError("foot_carry: the carried joints' features are constant in the training data and dropped "
                              "(constant_features=drop); use constant_features=jitter")

@@ -222,6 +222,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         from ..data.dataset import STYLES
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
+    if cfg.foot_carry_swing not in ("step", "acceleration"):
+        raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {cfg.foot_carry_swing!r}")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
