@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 
 import jax.numpy as jnp
 import numpy as np
@@ -39,17 +40,21 @@ def _carried(cfg, normaliser, clip):
     x = normaliser.poses(clip.features.pose_vectors())[None]
     u = normaliser.controls(clip.features.controls)[None]
     cond = mg.conditioning(cfg, jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64), jnp.zeros((1, 0)))
-    mu, log_r = (np.asarray(a, np.float64)[0] for a in cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim))
+    pose = jnp.asarray(x[:, cfg.tau :], jnp.float64)
+    mu, log_r = (np.asarray(a, np.float64)[0] for a in cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, pose))
     shrink = -np.expm1(log_r)
     q = np.divide(mu, shrink, out=np.zeros_like(mu), where=np.abs(shrink) > 1e-6)
     return q * normaliser.pose_std + normaliser.pose_mean, log_r
 
 
-def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, x64):
-    """Independent of the carry's own algebra: for each joint in contact the point the carry draws it to, placed on
-    the current root (features.place_poses), is that joint's previous world position, by the factor r saved with
-    the model; joints not in contact and every other feature pass unchanged (mu 0, r 1)."""
+@pytest.mark.parametrize("weight", ["previous", "current"])
+def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x64):
+    """Independent of the carry's own algebra: for each joint in contact (in the previous frame, or in the frame
+    itself with ``weight="current"``) the point the carry draws it to, placed on the current root
+    (features.place_poses), is that joint's previous world position, by the factor r saved with the model; joints
+    not in contact and every other feature pass unchanged (mu 0, r 1)."""
     clips, normaliser, cfg = real
+    cfg = replace(cfg, carry=replace(cfg.carry, weight=weight))
     tau, joints = cfg.tau, clips[0].features.skeleton.pose_joints
     ratio = np.log(np.asarray(cfg.carry.planted_scale) / np.asarray(cfg.carry.swing_scale))
     for clip in clips:
@@ -60,7 +65,7 @@ def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, x64):
         world_predicted = F.place_poses(predicted, f.root[tau:])
         for j, name in enumerate(CARRIED_JOINTS):
             k = joints.index(name)
-            planted = f.contacts[tau - 1 : -1, j] > 0.5
+            planted = (f.contacts[tau - 1 : -1, j] if weight == "previous" else f.contacts[tau:, j]) > 0.5
             assert planted.sum() > 10 and (~planted).sum() > 10
             np.testing.assert_allclose(world_predicted[planted, k], world_before[planted, k], atol=1e-9)
             got = log_r[planted][:, 3 * k : 3 * k + 3]
@@ -109,10 +114,14 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry
     # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).
     legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
-                                    if k not in ("foot_carry", "foot_carry_swing")})
+                                    if k not in ("foot_carry", "foot_carry_swing", "foot_carry_weight")})
     assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
     with pytest.raises(ValueError, match="foot_carry_swing"):
         build_config("cpu", ["foot_carry_swing=velocity"])
+    with pytest.raises(ValueError, match="foot_carry_weight"):
+        build_config("cpu", ["foot_carry_weight=next"])
+    with pytest.raises(ValueError, match="foot_carry_weight"):
+        replace(cfg.carry, weight="next")
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

@@ -56,12 +56,15 @@ VARIANTS = {
         (0.4, 0.4), (0.5, 0.5), ((0.1, 0.5, 0.2), (0.3, 0.2, 0.05)), ((0.6, 0.9, 0.7), (0.8, 0.5, 0.4)),
         (0.0, 0.05, 0.0), (0.01, 0.02, 0.03))),
 }
+# The same, weighted by the frame's own contact (a triangular map: the contact passes unchanged and weights the joints).
+VARIANTS["foot_carry_current"] = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry,
+                                                                               weight="current"))
 
 
 # Every conditioner's one-frame passes equal its whole-sequence pass (test_sequence.py); here the model's windows,
 # conditioning and state handling on top of them.
 @pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past", "spline_student_t",
-                                  "foot_carry"])
+                                  "foot_carry", "foot_carry_current"])
 def test_scanned_nll_equals_streaming_evaluation(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg)
@@ -74,7 +77,8 @@ def test_scanned_nll_equals_streaming_evaluation(name):
     np.testing.assert_allclose(scanned, streamed, rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global", "spline_student_t", "foot_carry"])
+@pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global", "spline_student_t", "foot_carry",
+                                  "foot_carry_current"])
 def test_sample_from_latents_then_encode_returns_latents(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg, frames=15)
@@ -84,6 +88,22 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     full = jnp.concatenate([poses[:, : cfg.tau], decoded, poses[:, : cfg.lookahead]], axis=1)  # lookahead padding
     z = mg.encode(cfg, params, full, controls, g)
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("weight", ["previous", "current"])
+def test_carry_log_det_is_its_jacobian(weight, x64):
+    """The carry's log-determinant per frame is log |det d(carry_normalise)/dx| (float64, autodiff Jacobian), for
+    contacts inside and outside [0, 1]; generating inverts it."""
+    cfg = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry, weight=weight))
+    k1, k2 = jax.random.split(jax.random.PRNGKey(5))
+    cond = jax.random.normal(k1, (6, cfg.tau * (cfg.pose_dim + cfg.control_dim) + cfg.control_dim), jnp.float64)
+    x = jax.random.normal(k2, (6, cfg.pose_dim), jnp.float64) * 1.5
+    y, log_det = mg.carry_normalise(cfg, x, cond)
+    for i in range(len(x)):
+        jac = jax.jacfwd(lambda v, c=cond[i]: mg.carry_normalise(cfg, v, c)[0])(x[i])
+        np.testing.assert_allclose(log_det[i], jnp.linalg.slogdet(jac)[1], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(mg.carry_generate(cfg, y, cond), x, rtol=1e-12, atol=1e-12)
+    assert float(jnp.max(jnp.abs(log_det))) > 0.1  # some frames are carried
 
 
 def test_sampling_keys_and_temperature():

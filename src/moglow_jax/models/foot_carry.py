@@ -7,7 +7,8 @@ forward, dtheta)``, the same world point seen from root ``t`` is
     q = R(dtheta)^T (p - (lateral, 0, forward)),     R(a)^T (x, z) = (cos a x - sin a z,  sin a x + cos a z),  q_y = p_y
 
 MoGlow with a carry puts a conditional affine map after its flow ``f`` (per carried feature, in normalised units),
-weighted by the joint's own contact in the previous frame, ``w = clip(contact_{t-1}, 0, 1)``::
+weighted by the joint's own contact, ``w = clip(contact, 0, 1)``, that of the previous frame (``weight="previous"``)
+or of the frame itself (``weight="current"``)::
 
     x_t = q + r_t * (f(z_t | cond_t) - q) = (1 - r_t) q + r_t f,      r_t = r ** w,      r = s_planted / s_swing
 
@@ -17,9 +18,14 @@ flow's output, still a position, is drawn toward ``q`` by the factor ``r``: the 
 model), about 0.1. So the flow's usual uncertainty about where a foot is becomes a planted foot's millimetres, and a
 foot lifts only where the flow puts it far from ``q``. The flow always outputs positions, in both cases, so a
 rollout cannot drift away the way a model of the feet's frame-to-frame motion can. Every other feature passes
-unchanged. The map depends only on ``cond_t`` (the previous pose and the current control), so the likelihood stays
-exact: the normalising direction adds ``-sum(log r_t)`` to the flow's log-determinant. (With data dropout a dropped
-previous pose reads as zeros, the mean pose: the map stays a bijection, but carries nothing useful there.)
+unchanged. With the previous contact the map depends only on ``cond_t`` (the previous pose and the current
+control); with the current one it also reads the frame's own contact features, which it passes unchanged, so it is
+triangular (the inverse reads them first). Either way the likelihood stays exact: the normalising direction adds
+``-sum(log r_t)`` to the flow's log-determinant. The contacts are measured with central differences
+(:func:`moglow_jax.data.features.foot_contacts`), so the frame a foot lifts is already out of contact: with the
+current contact that frame swings freely, with the previous one it is drawn toward ``q`` and the flow must undo it.
+(With data dropout a dropped previous pose reads as zeros, the mean pose: the map stays a bijection, but carries
+nothing useful there.)
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ from ..data.features import CONTACT_JOINTS
 
 #: The joints carried: those with a contact feature, each paired with its own.
 CARRIED_JOINTS = CONTACT_JOINTS
+#: Whose contact weights the carry: the previous frame's (a function of the conditioning alone) or the frame's own.
+WEIGHTS = ("previous", "current")
 
 
 def carried_position(xp, p, control):
@@ -51,7 +59,8 @@ class FootCarry:
     Per carried joint: ``index`` its model features ``(x, y, z)``, ``contact_index`` its contact feature, ``mean``
     and ``std`` the normaliser's statistics of its coordinates, ``contact_mean`` and ``contact_std`` those of its
     contact, ``planted_scale`` and ``swing_scale`` (``s_planted``, ``s_swing``: normalised units, per coordinate);
-    ``control_mean``, ``control_std``: of ``(lateral, forward, dtheta)``.
+    ``control_mean``, ``control_std``: of ``(lateral, forward, dtheta)``; ``weight``: whose contact weights the
+    map (:data:`WEIGHTS`).
     """
 
     index: tuple[tuple[int, int, int], ...]
@@ -64,10 +73,15 @@ class FootCarry:
     swing_scale: tuple[tuple[float, float, float], ...]
     control_mean: tuple[float, float, float]
     control_std: tuple[float, float, float]
+    weight: str = "previous"
 
     def __post_init__(self):
+        if self.weight not in WEIGHTS:
+            raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {self.weight!r}")
         # From JSON lists become tuples, so the configuration stays hashable.
         for f in fields(self):
+            if f.name == "weight":
+                continue
             cast = int if f.name.endswith("index") else float
             value = np.asarray(getattr(self, f.name), dtype=np.float64)
             tup = tuple(tuple(cast(v) for v in row) for row in value) if value.ndim == 2 else tuple(cast(v) for v in value)
@@ -84,15 +98,19 @@ class FootCarry:
             raise ValueError(f"FootCarry: the scales must be positive, got {self.planted_scale}, {self.swing_scale}")
 
     @classmethod
-    def fit(cls, features, normaliser, pose_joints, swing: str = "step") -> FootCarry:
+    def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous") -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
-        ``r`` balances the flow's uncertainty in the two cases). A skeleton without the carried joints or contacts,
-        or with their features dropped as constant, is an error naming what is missing."""
+        ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
+        contact in the previous frame (``"previous"``) or in the frame itself (``"current"``) is set. A skeleton
+        without the carried joints or contacts, or with their features dropped as constant, is an error naming what
+        is missing."""
         if swing not in ("step", "acceleration"):
             raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {swing!r}")
+        if weight not in WEIGHTS:
+            raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -110,7 +128,8 @@ class FootCarry:
         first = 1 if swing == "step" else 2  # the first frame with a prediction
         for f in features:
             x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
-            down = (f.contacts[first - 1 : -1] > 0.5)[..., None]
+            down = (f.contacts[first - 1 : -1] if weight == "previous" else f.contacts[first:]) > 0.5
+            down = down[..., None]
             planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
             moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
             swung.append(np.where(down, np.nan, moved))
@@ -123,13 +142,15 @@ class FootCarry:
         std = normaliser.pose_std[full]
         return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
                    normaliser.pose_mean[contact], normaliser.pose_std[contact], np.maximum(spreads[0] / std, 1e-3),
-                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std)
+                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight)
 
-    def affine(self, cond, pose_dim: int, tau: int, control_dim: int):
+    def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None):
         """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, such that ``x_t = mu + exp(log_sigma) * f``
         (``mu = (1 - r_t) q``, ``log_sigma = log r_t``), from ``cond_t`` ``(..., cond_dim)``
         (the layout of :func:`moglow_jax.models.windows.conditioning`: the previous pose is its ``tau``-th pose
-        slot, the current control its ``tau + 1``-th control slot); 0 outside the carried features."""
+        slot, the current control its ``tau + 1``-th control slot); 0 outside the carried features. ``pose``
+        ``(..., pose_dim)``: ``x_t`` or ``f``, which agree on the contact features the map passes unchanged; read
+        (and required) only with ``weight="current"``."""
         dtype = cond.dtype
         const = lambda v: jnp.asarray(v, dtype)
         prev = cond[..., (tau - 1) * pose_dim : tau * pose_dim]
@@ -137,7 +158,10 @@ class FootCarry:
         control = cond[..., offset : offset + 3] * const(self.control_std) + const(self.control_mean)
         index = np.asarray(self.index)
         p = prev[..., index] * const(self.std) + const(self.mean)  # (..., J, 3) metres
-        w = jnp.clip(prev[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean), 0.0, 1.0)
+        if self.weight == "current" and pose is None:
+            raise ValueError("FootCarry.affine: weight='current' reads the frame's own contacts; pass pose")
+        source = prev if self.weight == "previous" else pose
+        w = jnp.clip(source[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean), 0.0, 1.0)
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
         log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
         mu = (1 - jnp.exp(log_sigma)) * q

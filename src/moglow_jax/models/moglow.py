@@ -160,7 +160,7 @@ def carry_normalise(cfg: MoGlowConfig, x: Array, cond: Array) -> tuple[Array, Ar
     carry's log-determinant per frame; ``(x, 0)`` for a model without one."""
     if cfg.carry is None:
         return x, jnp.zeros((), x.dtype)
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim)
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, x)
     return (x - mu) * jnp.exp(-log_sigma), -jnp.sum(log_sigma, axis=-1)
 
 
@@ -168,7 +168,7 @@ def carry_generate(cfg: MoGlowConfig, y: Array, cond: Array) -> Array:
     """``mu + sigma * y``: the pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`)."""
     if cfg.carry is None:
         return y
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim)
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
     return mu + jnp.exp(log_sigma) * y
 
 

@@ -56,6 +56,9 @@ class TrainConfig:
     #: The carry's swinging spread (models.foot_carry.FootCarry.fit): "step" (frame-to-frame motion; the ``demo``
     #: preset) or "acceleration" (departure from constant velocity; the ``cpu`` preset), each chosen on validation.
     foot_carry_swing: str = "step"
+    #: Whose contact weights the carry (models.foot_carry.WEIGHTS): "previous" (the previous frame's, a function of
+    #: the conditioning alone) or "current" (the frame's own sampled contact: the frame a foot lifts swings freely).
+    foot_carry_weight: str = "previous"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -213,8 +216,9 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, **model_changes))
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
-    if not cfg.foot_carry and "foot_carry_swing" not in dict(pairs):
-        cfg = replace(cfg, foot_carry_swing="step")  # no effect without a carry: the value runs saved before it load with
+    for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous")):
+        if not cfg.foot_carry and key not in dict(pairs):
+            cfg = replace(cfg, **{key: default})  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
         # The presets' pose_dim follows the features: the joints, and the contacts when they are modelled.
         cfg = replace(cfg, model=replace(cfg.model, pose_dim=JOINT_FEATURES + CONTACT_FEATURES * cfg.foot_contacts))
@@ -224,6 +228,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     if cfg.foot_carry_swing not in ("step", "acceleration"):
         raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {cfg.foot_carry_swing!r}")
+    if cfg.foot_carry_weight not in ("previous", "current"):
+        raise ValueError(f"foot_carry_weight must be 'previous' or 'current', got {cfg.foot_carry_weight!r}")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
