@@ -38,6 +38,7 @@ case "${1:-rows}" in
       [smoother_control]="--set root_sigma_s=0.5 --set heading_sigma_s=0.5"
       [no_carry]="--set foot_carry=false"
       [carry_acceleration]="--set foot_carry_swing=acceleration"
+      [carry_current]="--set foot_carry_weight=current"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do
