@@ -47,7 +47,7 @@ def _carried(cfg, normaliser, clip):
     return q * normaliser.pose_std + normaliser.pose_mean, log_r
 
 
-@pytest.mark.parametrize("weight", ["previous", "current"])
+@pytest.mark.parametrize("weight", ["previous", "current", "either"])
 def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x64):
     """Independent of the carry's own algebra: for each joint in contact (in the previous frame, or in the frame
     itself with ``weight="current"``) the point the carry draws it to, placed on the current root
@@ -65,7 +65,8 @@ def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x
         world_predicted = F.place_poses(predicted, f.root[tau:])
         for j, name in enumerate(CARRIED_JOINTS):
             k = joints.index(name)
-            planted = (f.contacts[tau - 1 : -1, j] if weight == "previous" else f.contacts[tau:, j]) > 0.5
+            before, now = f.contacts[tau - 1 : -1, j] > 0.5, f.contacts[tau:, j] > 0.5
+            planted = {"previous": before, "current": now, "either": before | now}[weight]
             assert planted.sum() > 10 and (~planted).sum() > 10
             np.testing.assert_allclose(world_predicted[planted, k], world_before[planted, k], atol=1e-9)
             got = log_r[planted][:, 3 * k : 3 * k + 3]

@@ -90,7 +90,7 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("weight", ["previous", "current"])
+@pytest.mark.parametrize("weight", ["previous", "current", "either"])
 def test_carry_log_det_is_its_jacobian(weight, x64):
     """The carry's log-determinant per frame is log |det d(carry_normalise)/dx| (float64, autodiff Jacobian), for
     contacts inside and outside [0, 1]; generating inverts it."""

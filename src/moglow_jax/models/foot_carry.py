@@ -7,8 +7,8 @@ forward, dtheta)``, the same world point seen from root ``t`` is
     q = R(dtheta)^T (p - (lateral, 0, forward)),     R(a)^T (x, z) = (cos a x - sin a z,  sin a x + cos a z),  q_y = p_y
 
 MoGlow with a carry puts a conditional affine map after its flow ``f`` (per carried feature, in normalised units),
-weighted by the joint's own contact, ``w = clip(contact, 0, 1)``, that of the previous frame (``weight="previous"``)
-or of the frame itself (``weight="current"``)::
+weighted by the joint's own contact, ``w = clip(contact, 0, 1)``, that of the previous frame (``weight="previous"``),
+of the frame itself (``"current"``), or the larger of the two (``"either"``)::
 
     x_t = q + r_t * (f(z_t | cond_t) - q) = (1 - r_t) q + r_t f,      r_t = r ** w,      r = s_planted / s_swing
 
@@ -40,7 +40,7 @@ from ..data.features import CONTACT_JOINTS
 #: The joints carried: those with a contact feature, each paired with its own.
 CARRIED_JOINTS = CONTACT_JOINTS
 #: Whose contact weights the carry: the previous frame's (a function of the conditioning alone) or the frame's own.
-WEIGHTS = ("previous", "current")
+WEIGHTS = ("previous", "current", "either")
 
 
 def carried_position(xp, p, control):
@@ -104,7 +104,7 @@ class FootCarry:
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
-        contact in the previous frame (``"previous"``) or in the frame itself (``"current"``) is set. A skeleton
+        contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either is set. A skeleton
         without the carried joints or contacts, or with their features dropped as constant, is an error naming what
         is missing."""
         if swing not in ("step", "acceleration"):
@@ -128,7 +128,8 @@ class FootCarry:
         first = 1 if swing == "step" else 2  # the first frame with a prediction
         for f in features:
             x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
-            down = (f.contacts[first - 1 : -1] if weight == "previous" else f.contacts[first:]) > 0.5
+            before, now = f.contacts[first - 1 : -1] > 0.5, f.contacts[first:] > 0.5
+            down = {"previous": before, "current": now, "either": before | now}[weight]
             down = down[..., None]
             planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
             moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
@@ -150,7 +151,7 @@ class FootCarry:
         (the layout of :func:`moglow_jax.models.windows.conditioning`: the previous pose is its ``tau``-th pose
         slot, the current control its ``tau + 1``-th control slot); 0 outside the carried features. ``pose``
         ``(..., pose_dim)``: ``x_t`` or ``f``, which agree on the contact features the map passes unchanged; read
-        (and required) only with ``weight="current"``."""
+        (and required) unless ``weight="previous"``."""
         dtype = cond.dtype
         const = lambda v: jnp.asarray(v, dtype)
         prev = cond[..., (tau - 1) * pose_dim : tau * pose_dim]
@@ -158,10 +159,12 @@ class FootCarry:
         control = cond[..., offset : offset + 3] * const(self.control_std) + const(self.control_mean)
         index = np.asarray(self.index)
         p = prev[..., index] * const(self.std) + const(self.mean)  # (..., J, 3) metres
-        if self.weight == "current" and pose is None:
-            raise ValueError("FootCarry.affine: weight='current' reads the frame's own contacts; pass pose")
-        source = prev if self.weight == "previous" else pose
-        w = jnp.clip(source[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean), 0.0, 1.0)
+        if self.weight != "previous" and pose is None:
+            raise ValueError(f"FootCarry.affine: weight={self.weight!r} reads the frame's own contacts; pass pose")
+        contact = lambda v: jnp.clip(v[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean),
+                                     0.0, 1.0)
+        w = {"previous": lambda: contact(prev), "current": lambda: contact(pose),
+             "either": lambda: jnp.maximum(contact(prev), contact(pose))}[self.weight]()
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
         log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
         mu = (1 - jnp.exp(log_sigma)) * q

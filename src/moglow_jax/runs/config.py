@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from ..models import moglow, registry
+from ..models.foot_carry import WEIGHTS
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
 RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
@@ -57,7 +58,8 @@ class TrainConfig:
     #: preset) or "acceleration" (departure from constant velocity; the ``cpu`` preset), each chosen on validation.
     foot_carry_swing: str = "step"
     #: Whose contact weights the carry (models.foot_carry.WEIGHTS): "previous" (the previous frame's, a function of
-    #: the conditioning alone) or "current" (the frame's own sampled contact: the frame a foot lifts swings freely).
+    #: the conditioning alone), "current" (the frame's own sampled contact: the frame a foot lifts swings freely) or
+    #: "either" (the larger: the frame a foot lands is held too)
     foot_carry_weight: str = "previous"
     mirror: bool = True
     reverse: bool = True
@@ -228,8 +230,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     if cfg.foot_carry_swing not in ("step", "acceleration"):
         raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {cfg.foot_carry_swing!r}")
-    if cfg.foot_carry_weight not in ("previous", "current"):
-        raise ValueError(f"foot_carry_weight must be 'previous' or 'current', got {cfg.foot_carry_weight!r}")
+    if cfg.foot_carry_weight not in WEIGHTS:
+        raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {cfg.foot_carry_weight!r}")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
