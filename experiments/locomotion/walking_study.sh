@@ -3,6 +3,7 @@
 #
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe (with its foot carry), to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
+#   experiments/locomotion/walking_study.sh main-either    # the cpu recipe with foot_carry_weight=either, to 4,500 steps
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -25,6 +26,7 @@ train() {  # preset, name, then --set arguments
 case "${1:-rows}" in
   main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" ;;
   main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
+  main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -49,5 +51,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|rows" >&2; exit 2 ;;
 esac
