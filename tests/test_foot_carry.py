@@ -95,12 +95,6 @@ def test_the_carry_predicts_planted_feet_far_better_than_the_previous_pose(real,
     assert before > 0.03 and after < 0.1 * before, (before, after)
     planted, swing = np.asarray(cfg.carry.planted_scale), np.asarray(cfg.carry.swing_scale)
     assert (planted[:, [0, 2]] < 0.25 * swing[:, [0, 2]]).all(), (planted, swing)
-    # The departures are heavy-tailed: the robust spread (foot_carry_planted=robust) is well below the RMS one, and
-    # the swinging spread does not depend on how the planted one is measured.
-    robust = FootCarry.fit([c.features for c in clips], normaliser, clips[0].features.skeleton.pose_joints,
-                           planted="robust")
-    assert (np.asarray(robust.planted_scale) < 0.6 * planted).all(), (robust.planted_scale, planted)
-    np.testing.assert_allclose(robust.swing_scale, swing, rtol=1e-12)
 
 
 def test_carry_config_round_trips_and_bad_layouts_are_named(real):
@@ -121,7 +115,7 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry
     # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).
     legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
-                                    if not k.startswith("foot_carry")})
+                                    if k not in ("foot_carry", "foot_carry_swing", "foot_carry_weight")})
     assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
     with pytest.raises(ValueError, match="foot_carry_swing"):
         build_config("cpu", ["foot_carry_swing=velocity"])
@@ -129,8 +123,6 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
         build_config("cpu", ["foot_carry_weight=next"])
     with pytest.raises(ValueError, match="foot_carry_weight"):
         replace(cfg.carry, weight="next")
-    with pytest.raises(ValueError, match="foot_carry_planted"):
-        build_config("cpu", ["foot_carry_planted=mean"])
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

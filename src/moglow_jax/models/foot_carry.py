@@ -41,8 +41,6 @@ from ..data.features import CONTACT_JOINTS
 CARRIED_JOINTS = CONTACT_JOINTS
 #: Whose contact weights the carry: the previous frame's (a function of the conditioning alone) or the frame's own.
 WEIGHTS = ("previous", "current", "either")
-#: How the planted spread is measured (:meth:`FootCarry.fit`).
-PLANTED_SPREADS = ("rms", "robust")
 
 
 def carried_position(xp, p, control):
@@ -100,25 +98,19 @@ class FootCarry:
             raise ValueError(f"FootCarry: the scales must be positive, got {self.planted_scale}, {self.swing_scale}")
 
     @classmethod
-    def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous",
-            planted: str = "rms") -> FootCarry:
+    def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous") -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
-        contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either is set.
-        ``planted``: the planted spread is the departures' root mean square (``"rms"``) or a robust one, 1.4826 times
-        their median absolute deviation (``"robust"``: the departures are heavy-tailed, a toe that rolls or a heel
-        that lifts inside a contact, so this is 3-7x smaller and holds a typical planted joint tighter). A skeleton
+        contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either is set. A skeleton
         without the carried joints or contacts, or with their features dropped as constant, is an error naming what
         is missing."""
         if swing not in ("step", "acceleration"):
             raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {swing!r}")
         if weight not in WEIGHTS:
             raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
-        if planted not in PLANTED_SPREADS:
-            raise ValueError(f"foot_carry_planted must be one of {', '.join(PLANTED_SPREADS)}, got {planted!r}")
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -132,25 +124,22 @@ class FootCarry:
                              "(constant_features=drop); use constant_features=jitter")
         model_index = np.cumsum(normaliser.modelled) - 1  # full feature index -> the model's index
         joint_index = [joints.index(n) for n in CARRIED_JOINTS]
-        held, swung = [], []  # departures from the prediction, metres, NaN where the other case holds
+        planted, swung = [], []  # departures from the prediction, metres, NaN where the other case holds
         first = 1 if swing == "step" else 2  # the first frame with a prediction
         for f in features:
             x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
             before, now = f.contacts[first - 1 : -1] > 0.5, f.contacts[first:] > 0.5
             down = {"previous": before, "current": now, "either": before | now}[weight]
             down = down[..., None]
-            held.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
+            planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
             moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
             swung.append(np.where(down, np.nan, moved))
         spreads = []
-        for name, d in (("planted", held), ("swinging", swung)):
+        for name, d in (("planted", planted), ("swinging", swung)):
             d = np.concatenate(d)
             if (~np.isnan(d[..., 0])).sum(0).min() < 2:
                 raise ValueError(f"foot_carry: the training clips have fewer than 2 {name} frames of some carried joint")
-            if name == "planted" and planted == "robust":
-                spreads.append(1.4826 * np.nanmedian(np.abs(d - np.nanmedian(d, axis=0)), axis=0))
-            else:
-                spreads.append(np.sqrt(np.nanmean(d**2, axis=0)))  # (J, 3), about zero
+            spreads.append(np.sqrt(np.nanmean(d**2, axis=0)))  # (J, 3), about zero
         std = normaliser.pose_std[full]
         return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
                    normaliser.pose_mean[contact], normaliser.pose_std[contact], np.maximum(spreads[0] / std, 1e-3),

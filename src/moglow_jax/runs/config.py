@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from ..models import moglow, registry
-from ..models.foot_carry import PLANTED_SPREADS, WEIGHTS
+from ..models.foot_carry import WEIGHTS
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
 RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
@@ -61,9 +61,6 @@ class TrainConfig:
     #: the conditioning alone), "current" (the frame's own sampled contact: the frame a foot lifts swings freely) or
     #: "either" (the larger: the frame a foot lands is held too)
     foot_carry_weight: str = "previous"
-    #: The carry's planted spread (models.foot_carry.PLANTED_SPREADS): "rms" or "robust" (1.4826 x the median
-    #: absolute deviation: a typical planted joint is held tighter, the heavy tails are left to the flow).
-    foot_carry_planted: str = "rms"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -221,7 +218,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, **model_changes))
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
-    for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous"), ("foot_carry_planted", "rms")):
+    for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous")):
         if not cfg.foot_carry and key not in dict(pairs):
             cfg = replace(cfg, **{key: default})  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
@@ -235,8 +232,6 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {cfg.foot_carry_swing!r}")
     if cfg.foot_carry_weight not in WEIGHTS:
         raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {cfg.foot_carry_weight!r}")
-    if cfg.foot_carry_planted not in PLANTED_SPREADS:
-        raise ValueError(f"foot_carry_planted must be one of {', '.join(PLANTED_SPREADS)}, got {cfg.foot_carry_planted!r}")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
