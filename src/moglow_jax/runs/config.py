@@ -59,7 +59,8 @@ class TrainConfig:
     foot_carry_swing: str = "step"
     #: Whose contact weights the carry (models.foot_carry.WEIGHTS): "previous" (the previous frame's, a function of
     #: the conditioning alone), "current" (the frame's own sampled contact: the frame a foot lifts swings freely) or
-    #: "either" (the larger: the frame a foot lands is held too)
+    #: "either" (the larger: the frame a foot lands is held too; the ``demo`` preset), each measured on validation in
+    #: experiments/locomotion/README.md.
     foot_carry_weight: str = "previous"
     mirror: bool = True
     reverse: bool = True
@@ -143,7 +144,7 @@ TRAIN_PRESETS = {
                 foot_carry_swing="acceleration"),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
-                 checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True),
+                 checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True, foot_carry_weight="either"),
     # Seconds: the tests.
     "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
                  checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
