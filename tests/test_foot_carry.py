@@ -49,8 +49,8 @@ def _carried(cfg, normaliser, clip):
 
 @pytest.mark.parametrize("weight", ["previous", "current", "either"])
 def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x64):
-    """Independent of the carry's own algebra: for each joint in contact (in the previous frame, or in the frame
-    itself with ``weight="current"``) the point the carry draws it to, placed on the current root
+    """Independent of the carry's own algebra: for each joint in contact (in the previous frame, in the frame itself
+    with ``weight="current"``, in either with ``"either"``) the point the carry draws it to, placed on the current root
     (features.place_poses), is that joint's previous world position, by the factor r saved with the model; joints
     not in contact and every other feature pass unchanged (mu 0, r 1)."""
     clips, normaliser, cfg = real

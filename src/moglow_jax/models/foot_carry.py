@@ -39,7 +39,8 @@ from ..data.features import CONTACT_JOINTS
 
 #: The joints carried: those with a contact feature, each paired with its own.
 CARRIED_JOINTS = CONTACT_JOINTS
-#: Whose contact weights the carry: the previous frame's (a function of the conditioning alone) or the frame's own.
+#: Whose contact weights the carry: the previous frame's (a function of the conditioning alone), the frame's own, or
+#: the larger of the two.
 WEIGHTS = ("previous", "current", "either")
 
 
@@ -104,9 +105,9 @@ class FootCarry:
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
-        contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either is set. A skeleton
-        without the carried joints or contacts, or with their features dropped as constant, is an error naming what
-        is missing."""
+        contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
+        (``"either"``) is set. A skeleton without the carried joints or contacts, or with their features dropped as
+        constant, is an error naming what is missing."""
         if swing not in ("step", "acceleration"):
             raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {swing!r}")
         if weight not in WEIGHTS:
@@ -129,8 +130,7 @@ class FootCarry:
         for f in features:
             x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
             before, now = f.contacts[first - 1 : -1] > 0.5, f.contacts[first:] > 0.5
-            down = {"previous": before, "current": now, "either": before | now}[weight]
-            down = down[..., None]
+            down = {"previous": before, "current": now, "either": before | now}[weight][..., None]
             planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
             moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
             swung.append(np.where(down, np.nan, moved))
