@@ -111,7 +111,7 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     # On in the cpu and demo presets, for MoGlow with contacts; off for the other models and without contacts.
     assert build_config("cpu").foot_carry and build_config("demo").foot_carry and not build_config("paper").foot_carry
     assert build_config("cpu").foot_carry_swing == "acceleration" and build_config("demo").foot_carry_swing == "step"
-    assert build_config("demo").foot_carry_weight == "either" and build_config("cpu").foot_carry_weight == "previous"
+    assert build_config("demo").foot_carry_weight == "either" and build_config("cpu").foot_carry_weight == "either"
     assert build_config("demo", ["foot_carry=false"]).foot_carry_weight == "previous"  # as saved before the setting
     assert not build_config("cpu", model_type="lstm_gauss").foot_carry
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry

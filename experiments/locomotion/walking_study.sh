@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # The walking study's training runs (each resumable: rerun the script to continue where it stopped).
 #
-#   experiments/locomotion/walking_study.sh main    # the `cpu` recipe (with its foot carry), to STEPS (default 15,000)
+#   experiments/locomotion/walking_study.sh main    # the `cpu` recipe with the carry weighted by the previous contact, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
-#   experiments/locomotion/walking_study.sh main-either    # the cpu recipe with foot_carry_weight=either, to 4,500 steps
+#   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe as it is now (foot_carry_weight=either), to 4,500 steps
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
 # The rows use ROW_PRESET (default demo: K 4, H 64, about 3x cheaper than cpu, so that a row fits beside the main
 # run on a 2-core machine); every row differs from the first (`base`: MoGlow's control and the contacts) in one
-# setting. The rows measured before the presets had the foot carry were trained without it (what `no_carry` sets).
+# setting. The rows measured before the presets had the foot carry were trained without it (what `no_carry` sets),
+# and those measured before the `demo` preset weighted it by either frame's contact with the previous frame's.
 # Runs go to $RUNS (default ~/runs/walking). The rows are then scored by experiments/locomotion/walking_eval.py.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -24,7 +25,7 @@ train() {  # preset, name, then --set arguments
       --set checkpoint_every=500 --set keep_checkpoints=100 "$@" "${resume[@]}"
 }
 case "${1:-rows}" in
-  main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" ;;
+  main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" --set foot_carry_weight=previous ;;
   main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
   main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either ;;
   rows)

@@ -59,8 +59,8 @@ class TrainConfig:
     foot_carry_swing: str = "step"
     #: Whose contact weights the carry (models.foot_carry.WEIGHTS): "previous" (the previous frame's, a function of
     #: the conditioning alone), "current" (the frame's own sampled contact: the frame a foot lifts swings freely) or
-    #: "either" (the larger: the frame a foot lands is held too; the ``demo`` preset), each measured on validation in
-    #: experiments/locomotion/README.md.
+    #: "either" (the larger: the frame a foot lands is held too; the ``demo`` and ``cpu`` presets), each measured on
+    #: validation in experiments/locomotion/README.md.
     foot_carry_weight: str = "previous"
     mirror: bool = True
     reverse: bool = True
@@ -141,7 +141,7 @@ TRAIN_PRESETS = {
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
     # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
     "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True,
-                foot_carry_swing="acceleration"),
+                foot_carry_swing="acceleration", foot_carry_weight="either"),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
                  checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True, foot_carry_weight="either"),
