@@ -99,9 +99,8 @@ def test_carry_log_det_is_its_jacobian(weight, x64):
     cond = jax.random.normal(k1, (6, cfg.tau * (cfg.pose_dim + cfg.control_dim) + cfg.control_dim), jnp.float64)
     x = jax.random.normal(k2, (6, cfg.pose_dim), jnp.float64) * 1.5
     y, log_det = mg.carry_normalise(cfg, x, cond)
-    for i in range(len(x)):
-        jac = jax.jacfwd(lambda v, c=cond[i]: mg.carry_normalise(cfg, v, c)[0])(x[i])
-        np.testing.assert_allclose(log_det[i], jnp.linalg.slogdet(jac)[1], rtol=1e-10, atol=1e-10)
+    jac = jax.jit(jax.vmap(jax.jacfwd(lambda v, c: mg.carry_normalise(cfg, v, c)[0])))(x, cond)
+    np.testing.assert_allclose(log_det, jnp.linalg.slogdet(jac)[1], rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(mg.carry_generate(cfg, y, cond), x, rtol=1e-12, atol=1e-12)
     assert float(jnp.max(jnp.abs(log_det))) > 0.1  # some frames are carried
 
