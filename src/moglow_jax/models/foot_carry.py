@@ -1,4 +1,4 @@
-"""Foot carry: each foot joint in contact in the previous frame is drawn toward where it stood in the world.
+"""Foot carry: each foot joint in contact is drawn toward where it stood in the world in the previous frame.
 
 In the root's local frame a planted foot moves backwards by exactly the root's motion. For a joint ``p`` (local
 ``(x, y, z)`` in metres, :mod:`moglow_jax.data.features`) of frame ``t - 1`` and the control ``c_t = (lateral,
@@ -42,6 +42,8 @@ CARRIED_JOINTS = CONTACT_JOINTS
 #: Whose contact weights the carry: the previous frame's (a function of the conditioning alone), the frame's own, or
 #: the larger of the two.
 WEIGHTS = ("previous", "current", "either")
+#: How the swinging spread is measured (:meth:`FootCarry.fit`).
+SWINGS = ("step", "acceleration")
 
 
 def carried_position(xp, p, control):
@@ -108,8 +110,8 @@ class FootCarry:
         contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
         (``"either"``) is set. A skeleton without the carried joints or contacts, or with their features dropped as
         constant, is an error naming what is missing."""
-        if swing not in ("step", "acceleration"):
-            raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {swing!r}")
+        if swing not in SWINGS:
+            raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
         if weight not in WEIGHTS:
             raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
         joints = list(pose_joints)
@@ -163,8 +165,12 @@ class FootCarry:
             raise ValueError(f"FootCarry.affine: weight={self.weight!r} reads the frame's own contacts; pass pose")
         contact = lambda v: jnp.clip(v[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean),
                                      0.0, 1.0)
-        w = {"previous": lambda: contact(prev), "current": lambda: contact(pose),
-             "either": lambda: jnp.maximum(contact(prev), contact(pose))}[self.weight]()
+        if self.weight == "previous":
+            w = contact(prev)
+        elif self.weight == "current":
+            w = contact(pose)
+        else:
+            w = jnp.maximum(contact(prev), contact(pose))
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
         log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
         mu = (1 - jnp.exp(log_sigma)) * q

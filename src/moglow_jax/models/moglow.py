@@ -14,7 +14,7 @@ then a zero-initialised linear layer giving shift (even outputs) and raw scale (
 assembles windows, initialisation, the likelihood and the samplers around that flow; every function takes
 ``flow=`` to run another one (your own coupling or conditioner: ``flow(cfg, coupling=...)``). With
 ``cfg.carry`` set, a fixed conditional affine map follows the flow (:mod:`.foot_carry`: a foot joint that was
-planted is drawn toward where it stood in the world); its log-determinant is part of the likelihood.
+in contact is drawn toward where it stood in the world); its log-determinant is part of the likelihood.
 
 Windows: ``poses`` and ``controls`` of ``N`` frames predict frames ``tau .. N - 1 - lambda``
 (``T = N - tau - lambda`` frames); recurrent states start at zero at the first predicted frame.

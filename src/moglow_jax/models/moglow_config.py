@@ -44,7 +44,7 @@ class MoGlowConfig:
     #: (:func:`moglow_jax.flows.sequence_conditioners.lstm.lstm_layer`); the same derivatives as autodiff to float
     #: rounding. It has no forward-mode rule: set False for ``jax.jvp`` / ``jax.jacfwd`` of the likelihood.
     fused_backward: bool = True
-    #: Each foot joint in contact in the previous frame is drawn toward where it stood in the world
+    #: Each foot joint in contact is drawn toward where it stood in the world in the previous frame
     #: (:mod:`moglow_jax.models.foot_carry`); None: no carry. Fitted to the training data by training
     #: (``foot_carry=true``) and saved with the run.
     carry: FootCarry | None = None

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from ..models import moglow, registry
-from ..models.foot_carry import WEIGHTS
+from ..models.foot_carry import SWINGS, WEIGHTS
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
 RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
@@ -50,7 +50,7 @@ class TrainConfig:
     root_sigma_s: float = 0.2
     #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
     foot_contacts: bool = True
-    #: MoGlow only: each foot joint in contact in the previous frame is drawn toward where it stood in the world
+    #: MoGlow only: each foot joint in contact is drawn toward where it stood in the world in the previous frame
     #: (models.foot_carry); the model's ``carry`` is fitted to the training data and saved with the run. On in the
     #: ``cpu`` and ``demo`` presets (experiments/locomotion/README.md); runs saved before it load without it.
     foot_carry: bool = False
@@ -229,8 +229,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         from ..data.dataset import STYLES
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
-    if cfg.foot_carry_swing not in ("step", "acceleration"):
-        raise ValueError(f"foot_carry_swing must be 'step' or 'acceleration', got {cfg.foot_carry_swing!r}")
+    if cfg.foot_carry_swing not in SWINGS:
+        raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {cfg.foot_carry_swing!r}")
     if cfg.foot_carry_weight not in WEIGHTS:
         raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {cfg.foot_carry_weight!r}")
     if cfg.constant_features not in ("jitter", "drop"):
