@@ -12,6 +12,7 @@ import pytest
 
 from moglow_jax.flows import LULinear
 from moglow_jax.models import moglow as mg
+from moglow_jax.models import registry
 from moglow_jax.models.foot_carry import FootCarry
 
 from .helpers import perturb
@@ -194,6 +195,28 @@ def test_gradients_finite_and_dropout_changes_only_past_poses():
     np.testing.assert_array_equal(full[:, 0, -cfg.control_dim :], controls[:, cfg.tau])
     # Training-mode loss differs from evaluation (dropout is really applied).
     assert float(loss) != float(mg.nll(cfg, params, poses, controls))
+
+
+def test_history_dropout_drops_whole_windows():
+    cfg = replace(TINY, dropout=0.0, history_dropout=0.5)
+    keep = np.asarray(mg.dropout_mask(cfg, jax.random.PRNGKey(3), 400, 12))
+    per_window = keep.reshape(400, -1)
+    assert np.all(per_window.all(axis=1) | ~per_window.any(axis=1)), "a window is dropped whole or kept whole"
+    dropped = 1.0 - per_window.all(axis=1).mean()
+    assert abs(dropped - 0.5) < 0.1, dropped  # binomial(400, 0.5): std 0.025
+    # Beside per-slot dropout the kept windows still drop single slots; the dropped ones drop every slot.
+    both = np.asarray(mg.dropout_mask(replace(cfg, dropout=0.3), jax.random.PRNGKey(3), 400, 12)).reshape(400, -1)
+    slot_rate = 1.0 - both[both.any(axis=1)].mean()
+    assert 0.2 < slot_rate < 0.4, slot_rate
+    # Without it the mask is the per-slot one drawn from the same key, so runs saved before it reproduce.
+    plain = replace(TINY, dropout=0.3)
+    np.testing.assert_array_equal(mg.dropout_mask(plain, jax.random.PRNGKey(3), 4, 12),
+                                  jax.random.bernoulli(jax.random.PRNGKey(3), 0.7, (4, 12 - plain.tau, plain.tau)))
+    # Training draws the mask when only the whole-window dropout is on.
+    assert "keep" in registry.spec("moglow").noise(cfg, jax.random.PRNGKey(0), 2, 12)
+    assert registry.spec("moglow").noise(replace(cfg, history_dropout=0.0), jax.random.PRNGKey(0), 2, 12) == {}
+    with pytest.raises(ValueError, match=r"MoGlowConfig.history_dropout must be in \[0, 1\)"):
+        replace(TINY, history_dropout=1.0)
 
 
 def test_paper_parameter_counts():

@@ -76,6 +76,8 @@ def test_bad_set_values_name_the_setting():
         build_config("tiny", ["mirror=maybe"])
     with pytest.raises(ValueError, match="MoGlowConfig.dropout must be in"):
         build_config("tiny", ["dropout=1.5"])
+    with pytest.raises(ValueError, match="BaselineConfig.history_dropout must be in"):
+        build_config("tiny", ["model_type=lstm_gauss", "history_dropout=-0.1"])
     with pytest.raises(ValueError, match="unknown setting 'hiden'"):
         build_config("tiny", ["hiden=3"])
 

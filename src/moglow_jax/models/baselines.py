@@ -27,10 +27,14 @@ class BaselineConfig:
     hidden: int = 512
     num_layers: int = 2
     dropout: float = 0.7
+    history_dropout: float = 0.0  # as MoGlowConfig.history_dropout
     output: str = "gauss"  # gauss or mse
     global_dim: int = 0
     network: str = "lstm"
     two_biases: bool = True
+
+    def __post_init__(self):
+        windows.check_dropout("BaselineConfig", self)
 
     @property
     def cond_dim(self) -> int:

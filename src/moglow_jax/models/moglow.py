@@ -190,12 +190,13 @@ def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond
     ``base`` (:mod:`moglow_jax.flows.distributions`; None: ``cfg.base_distribution``).
 
     Training mode: ``dropout_key`` (each past-pose slot of each frame zeroed with probability
-    ``cfg.dropout``) or an explicit ``pose_keep`` mask from :func:`dropout_mask`. Neither (default):
+    ``cfg.dropout``, a whole window's with ``cfg.history_dropout``) or an explicit ``pose_keep`` mask from
+    :func:`dropout_mask`. Neither (default):
     evaluation, no dropout.
     """
     poses, controls, global_cond = windows.check_window(cfg, poses, controls, global_cond)
     keep = pose_keep
-    if keep is None and dropout_key is not None and cfg.dropout > 0 and cfg.tau > 0:
+    if keep is None and dropout_key is not None and windows.uses_dropout(cfg):
         keep = dropout_mask(cfg, dropout_key, poses.shape[0], poses.shape[1])
     x, cond = windows.training_conditioning(cfg, poses, controls, global_cond, keep)
     z, log_det = normalise_window(cfg, params, x, cond, cond_is_data=True, flow=flow)

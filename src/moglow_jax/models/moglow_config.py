@@ -26,6 +26,8 @@ class MoGlowConfig:
     hidden: int = 512
     num_layers: int = 2
     dropout: float = 0.7
+    #: The probability that a training window loses its whole pose history (:func:`windows.dropout_mask`).
+    history_dropout: float = 0.0
     #: The couplings' conditioner, by name (:data:`moglow_jax.flows.sequence_conditioners.NETWORKS`).
     network: Literal["lstm", "gru", "ff", "tcn", "gtcn"] = "lstm"
     two_biases: bool = True
@@ -59,8 +61,7 @@ class MoGlowConfig:
                 raise ValueError(f"MoGlowConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.tau < 0 or self.lookahead < 0 or self.global_dim < 0:
             raise ValueError("MoGlowConfig: tau, lookahead and global_dim must be >= 0")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"MoGlowConfig.dropout must be in [0, 1), got {self.dropout}")
+        windows.check_dropout("MoGlowConfig", self)
         if self.network not in sequence_conditioners.NETWORKS:
             raise ValueError(f"MoGlowConfig.network must be one of {sorted(sequence_conditioners.NETWORKS)}, "
                              f"got {self.network!r}")

@@ -54,7 +54,7 @@ class ModelSpec:
 
 
 def _dropout_noise(cfg, key, batch, frames):
-    return {"keep": windows.dropout_mask(cfg, key, batch, frames)} if cfg.dropout > 0 and cfg.tau > 0 else {}
+    return {"keep": windows.dropout_mask(cfg, key, batch, frames)} if windows.uses_dropout(cfg) else {}
 
 
 def _autoregressive_context(cfg) -> int:

@@ -98,11 +98,31 @@ def conditioning(cfg, poses: Array, controls: Array, global_cond: Array, pose_ke
     return jnp.concatenate([past.reshape(b, t, cfg.tau * cfg.pose_dim), ctrl, glob], axis=-1)
 
 
+def check_dropout(model: str, cfg) -> None:
+    for name in ("dropout", "history_dropout"):
+        if not 0.0 <= getattr(cfg, name) < 1.0:
+            raise ValueError(f"{model}.{name} must be in [0, 1), got {getattr(cfg, name)}")
+
+
+def uses_dropout(cfg) -> bool:
+    """Whether training draws a data-dropout mask (some past pose can be dropped)."""
+    return cfg.tau > 0 and (cfg.dropout > 0 or cfg.history_dropout > 0)
+
+
 def dropout_mask(cfg, key, batch: int, frames: int) -> Array:
-    """Data dropout: ``(batch, T, tau)`` booleans, False (drop) with probability ``cfg.dropout`` for each
-    past-pose slot of each predicted frame of windows of ``frames`` frames."""
+    """Data dropout: ``(batch, T, tau)`` booleans for windows of ``frames`` frames; False drops a past-pose slot.
+
+    Each slot of each predicted frame is dropped with probability ``cfg.dropout``, and, independently, every slot
+    of a whole window with probability ``cfg.history_dropout``: in such a window only the controls and
+    ``global_cond`` (the style) say what the motion is, so the model must learn to read them.
+    """
     t = frames - cfg.tau - cfg.lookahead
-    return jax.random.bernoulli(key, 1.0 - cfg.dropout, (batch, t, cfg.tau))
+    if cfg.history_dropout == 0:  # the key as it was used before whole-window dropout existed: runs reproduce
+        return jax.random.bernoulli(key, 1.0 - cfg.dropout, (batch, t, cfg.tau))
+    slot_key, window_key = jax.random.split(key)
+    slots = jax.random.bernoulli(slot_key, 1.0 - cfg.dropout, (batch, t, cfg.tau))
+    windows_kept = jax.random.bernoulli(window_key, 1.0 - cfg.history_dropout, (batch, 1, 1))
+    return slots & windows_kept
 
 
 def training_conditioning(cfg, poses, controls, global_cond, pose_keep=None) -> tuple[Array, Array]:
