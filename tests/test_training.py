@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from moglow_jax import cli
-from moglow_jax.runs import Run, RunError, build_config, load_params
+from moglow_jax.runs import Run, RunError, build_config, load_params, resume_config
 from moglow_jax.training import trainer
 from moglow_jax.training.optim import noam_schedule
 from moglow_jax.training.steps import make_train_step
@@ -62,6 +62,17 @@ def test_resumed_run_equals_uninterrupted(data_dir, cache, tmp_path):
     for a, b in zip(leaves(full["state"]), leaves(rest["state"])):
         np.testing.assert_array_equal(a, b)
     assert rest["loss"] == full["loss"]
+    # A finished 3-step run trained on to 6 on --resume (steps=6) equals the 6-step run, and records its new length.
+    short = trainer.train(build_config("tiny", QUICK + ["steps=3"]), tmp_path / "short", data_dir, progress=False)
+    assert short["status"] == "finished" and short["step"] == 3
+    with pytest.raises(trainer.TrainingError, match="differs from .* in more than steps"):
+        trainer.train(build_config("tiny", QUICK + ["seed=1"]), tmp_path / "short", data_dir, progress=False,
+                      resume=True)
+    longer = resume_config(Run(tmp_path / "short").config(), ["steps=6"])
+    on = trainer.train(longer, tmp_path / "short", data_dir, progress=False, resume=True)
+    assert on["step"] == 6 and Run(tmp_path / "short").config().steps == 6
+    for a, b in zip(leaves(full["state"]), leaves(on["state"])):
+        np.testing.assert_array_equal(a, b)
     # Metrics, curves and the last k checkpoints are there.
     rows = [json.loads(l) for l in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if "loss" in r] == [1, 2, 3, 4, 5, 6]
@@ -90,6 +101,15 @@ def test_configuration_overrides_and_errors():
         build_config("huge")
     with pytest.raises(ValueError, match="constant_features must be 'jitter' or 'drop'"):
         build_config("tiny", ["constant_features=remove"])
+    # On --resume only the run's length and reporting can change; a model or data setting is refused by name.
+    saved = build_config("tiny", ["steps=7"])
+    assert resume_config(saved, ["steps=20", "val_every=5"]) == build_config("tiny", ["steps=20", "val_every=5"])
+    with pytest.raises(ValueError, match="--set hidden: a resumed run keeps the settings it was trained with"):
+        resume_config(saved, ["hidden=4"])
+    with pytest.raises(ValueError, match="--set steps: must be >= 1"):
+        resume_config(saved, ["steps=0"])
+    with pytest.raises(ValueError, match="--set steps=many: expected int"):
+        resume_config(saved, ["steps=many"])
     paper = build_config("paper")
     assert (paper.batch_size, paper.steps, paper.peak_lr, paper.warmup, paper.floor_lr, paper.clip_value, paper.clip_norm) == (
         100, 80_000, 1e-3, 1000, 1e-4, 5.0, 100.0)

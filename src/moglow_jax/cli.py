@@ -22,12 +22,12 @@ def _add_config_args(p):
 
 
 def cmd_train(args) -> int:
-    from .runs import Run, build_config
+    from .runs import Run, build_config, resume_config
     from .training import devices, trainer
 
     run = Path(args.run)
     if args.resume:
-        cfg = Run(run).config()
+        cfg = resume_config(Run(run).config(), args.overrides)
     else:
         cfg = build_config(args.preset, args.overrides, args.model_type)
     distributed = bool(args.coordinator or os.environ.get("JAX_COORDINATOR_ADDRESS"))
@@ -160,7 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a model; checkpoints, metrics and curves go to --run")
     _add_config_args(t)
     t.add_argument("--run", required=True, help="run directory (created)")
-    t.add_argument("--resume", action="store_true", help="continue the run in --run exactly where it stopped")
+    t.add_argument("--resume", action="store_true", help="continue the run in --run exactly where it stopped, with its saved "
+                   "settings; --set may change only steps (e.g. steps=15000 to train it on), checkpoint_every, "
+                   "val_every and log_every")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--cpu-devices", default="auto", metavar="N|auto",
                    help="on a CPU, train data-parallel over N XLA devices, one batch slice each (default auto: the "

@@ -180,6 +180,30 @@ def _coerce_setting(name: str, value: str, current):
         raise ValueError(f"--set {name}={value}: expected {kind} like the default {current!r} ({e})") from None
 
 
+#: What ``--resume`` may change: how long the run trains and how often it reports, not what a step computes (the
+#: learning-rate schedule does not depend on ``steps``, so a run extended on resume equals one started longer).
+#: ``keep_checkpoints`` is not among them: a smaller value would delete checkpoints the run has kept.
+RESUMABLE_KEYS = ("steps", "checkpoint_every", "val_every", "log_every")
+
+
+def resume_config(saved: TrainConfig, overrides: list[str] = ()) -> TrainConfig:
+    """A saved run's configuration with ``key=value`` changes to :data:`RESUMABLE_KEYS` (``steps=15000`` trains a
+    finished run on); any other key is refused, since the run's checkpoints were made by its saved settings."""
+    for item in overrides:
+        k, sep, v = item.partition("=")
+        k = k.strip()
+        if not sep:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        if k not in RESUMABLE_KEYS:
+            raise ValueError(f"--set {k}: a resumed run keeps the settings it was trained with; only "
+                             f"{', '.join(RESUMABLE_KEYS)} can change on --resume")
+        saved = replace(saved, **{k: _coerce_setting(k, v.strip(), getattr(saved, k))})
+    for k in RESUMABLE_KEYS:
+        if getattr(saved, k) < 1:
+            raise ValueError(f"--set {k}: must be >= 1, got {getattr(saved, k)}")
+    return saved
+
+
 def build_config(preset: str = "small", overrides: list[str] = (), model_type: str | None = None) -> TrainConfig:
     """``preset`` names both the model and training presets; ``overrides`` are ``key=value`` strings for
     a training field (``steps=100``) or a model field (``hidden=64`` or ``model.hidden=64``)."""

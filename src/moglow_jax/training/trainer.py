@@ -22,7 +22,7 @@ from ..data import dataset as D
 from ..data.rig import capture_rig
 from ..evaluation.likelihood import evaluate_windows, make_eval
 from ..models import registry
-from ..runs.config import TrainConfig
+from ..runs.config import RESUMABLE_KEYS, TrainConfig
 from ..runs.run_dir import Run
 from .data import model_batch, prepare_data
 from .optim import make_optimizer, noam_schedule
@@ -42,9 +42,9 @@ def _open_run(cfg: TrainConfig, run: Run, data_dir, resume: bool):
         saved = run.config()
         if cfg.foot_carry and getattr(saved.model, "carry", None) is not None:
             cfg = replace(cfg, model=replace(cfg.model, carry=saved.model.carry))
-        if saved.to_dict() != cfg.to_dict():
-            raise TrainingError(f"--resume: the configuration differs from {run.path / 'config.json'}; "
-                                f"resume with the saved one")
+        if replace(saved, **{k: getattr(cfg, k) for k in RESUMABLE_KEYS}).to_dict() != cfg.to_dict():
+            raise TrainingError(f"--resume: the configuration differs from {run.path / 'config.json'} in more than "
+                                f"{', '.join(RESUMABLE_KEYS)}; resume with the saved one")
         normaliser = run.normaliser()
     elif run.has_checkpoints():
         raise TrainingError(f"{run.path} already holds checkpoints: pass --resume to continue, or choose a new --run")
