@@ -104,9 +104,14 @@ def test_configuration_overrides_and_errors():
     # On --resume only the run's length and reporting can change; a model or data setting is refused by name.
     saved = build_config("tiny", ["steps=7"])
     assert resume_config(saved, ["steps=20", "val_every=5"]) == build_config("tiny", ["steps=20", "val_every=5"])
-    with pytest.raises(ValueError, match="--set hidden: a resumed run keeps the settings it was trained with"):
+    assert resume_config(saved, ["hidden=16", "mirror=true"]) == saved  # the saved values, repeated
+    with pytest.raises(ValueError, match=r"--set hidden=4: a resumed run keeps the settings it was trained with \(hidden=16\)"):
         resume_config(saved, ["hidden=4"])
-    with pytest.raises(ValueError, match="--set steps: must be >= 1"):
+    with pytest.raises(ValueError, match=r"--set seed=3: a resumed run keeps the settings it was trained with \(seed=0\)"):
+        resume_config(saved, ["seed=3"])
+    with pytest.raises(ValueError, match="unknown setting 'hiden'"):
+        resume_config(saved, ["hiden=4"])
+    with pytest.raises(ValueError, match="--set steps=0: must be >= 1"):
         resume_config(saved, ["steps=0"])
     with pytest.raises(ValueError, match="--set steps=many: expected int"):
         resume_config(saved, ["steps=many"])

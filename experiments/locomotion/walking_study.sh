@@ -3,7 +3,7 @@
 #
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe with the carry weighted by the previous contact, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
-#   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe as it is now (foot_carry_weight=either), to 4,500 steps
+#   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe as it is now (foot_carry_weight=either), to STEPS (default 4,500)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -11,6 +11,7 @@
 # run on a 2-core machine); every row differs from the first (`base`: MoGlow's control and the contacts) in one
 # setting. The rows measured before the presets had the foot carry were trained without it (what `no_carry` sets),
 # and those measured before the `demo` preset weighted it by either frame's contact with the previous frame's.
+# A run resumed with a larger STEPS trains on from where it stopped (the same as a run started that long).
 # Runs go to $RUNS (default ~/runs/walking). The rows are then scored by experiments/locomotion/walking_eval.py.
 set -euo pipefail
 cd "$(dirname "$0")/../.."

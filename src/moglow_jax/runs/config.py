@@ -188,19 +188,26 @@ RESUMABLE_KEYS = ("steps", "checkpoint_every", "val_every", "log_every")
 
 def resume_config(saved: TrainConfig, overrides: list[str] = ()) -> TrainConfig:
     """A saved run's configuration with ``key=value`` changes to :data:`RESUMABLE_KEYS` (``steps=15000`` trains a
-    finished run on); any other key is refused, since the run's checkpoints were made by its saved settings."""
+    finished run on). Any other setting may be repeated with its saved value (so the command that started a run
+    resumes it) but not changed, since the run's checkpoints were made by its saved settings."""
+    train_keys = {f.name for f in fields(TrainConfig)} - {"model"}
     for item in overrides:
         k, sep, v = item.partition("=")
-        k = k.strip()
+        k, v = k.strip(), v.strip()
         if not sep:
             raise ValueError(f"--set expects key=value, got {item!r}")
-        if k not in RESUMABLE_KEYS:
-            raise ValueError(f"--set {k}: a resumed run keeps the settings it was trained with; only "
-                             f"{', '.join(RESUMABLE_KEYS)} can change on --resume")
-        saved = replace(saved, **{k: _coerce_setting(k, v.strip(), getattr(saved, k))})
-    for k in RESUMABLE_KEYS:
-        if getattr(saved, k) < 1:
-            raise ValueError(f"--set {k}: must be >= 1, got {getattr(saved, k)}")
+        key = k.removeprefix("model.")
+        owner = saved if key == k and key in train_keys else saved.model
+        if not hasattr(owner, key) or key == "carry":
+            raise ValueError(f"unknown setting {k!r} for this run")
+        value = _coerce_setting(k, v, getattr(owner, key))
+        if owner is saved and key in RESUMABLE_KEYS:
+            if value < 1:
+                raise ValueError(f"--set {k}={v}: must be >= 1")
+            saved = replace(saved, **{key: value})
+        elif value != getattr(owner, key):
+            raise ValueError(f"--set {k}={v}: a resumed run keeps the settings it was trained with ({key}="
+                             f"{getattr(owner, key)!r}); only {', '.join(RESUMABLE_KEYS)} can change on --resume")
     return saved
 
 
