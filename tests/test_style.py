@@ -161,6 +161,13 @@ def test_a_poses_only_judge_ignores_the_control_and_a_full_judge_reads_it(contro
     controls_b = controls_a + rng.normal(size=(20, 3))
     a, b = judge.probabilities(poses, controls_a)[0], judge.probabilities(poses, controls_b)[0]
     np.testing.assert_allclose(a.sum(), 1.0, rtol=1e-5)
+    # The clip's probabilities are the mean of its 7 windows' (stride 2), judged unpadded one by one.
+    from moglow_jax.evaluation.style_judge import _windows, frame_features
+
+    w = _windows(frame_features(poses, controls_a, controls).astype(np.float32), 8, 2, cfg.control_columns)
+    assert len(w) == 7
+    each = [jax.nn.softmax(JudgeNet(cfg.hidden).apply(params, w[i : i + 1])[0], -1)[0] for i in range(len(w))]
+    np.testing.assert_allclose(a, np.mean(each, axis=0), rtol=1e-5, atol=1e-7)
     if controls:
         assert np.abs(a - b).max() > 1e-4
     else:

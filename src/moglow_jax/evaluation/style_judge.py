@@ -138,8 +138,12 @@ class StyleJudge:
         """One clip's ``(style probabilities (7,), content probabilities (3,))``: the mean over its windows."""
         w = _windows(self._normalised(poses, controls), self.cfg.window, max(1, self.cfg.window // 4),
                      self.cfg.control_columns)
-        style, content = self._logits(self.params, jnp.asarray(w))
-        return (np.asarray(jax.nn.softmax(style, -1)).mean(0), np.asarray(jax.nn.softmax(content, -1)).mean(0))
+        # The windows padded to a power of two (each window is judged on its own, so padding changes no logit):
+        # clips of many lengths share a few compiled programs instead of one each.
+        padded = np.zeros((max(8, 1 << (len(w) - 1).bit_length()), *w.shape[1:]), w.dtype)
+        padded[: len(w)] = w
+        style, content = (_softmax(np.asarray(a)[: len(w)]) for a in self._logits(self.params, padded))
+        return style.mean(0), content.mean(0)
 
     def judge_clips(self, clips: list[tuple[np.ndarray, np.ndarray, str]]) -> dict:
         """Accuracy and confusion matrix over ``[(poses, controls, true style), ...]`` (rows: true, columns: judged),
@@ -154,6 +158,11 @@ class StyleJudge:
         return {"accuracy": float(np.trace(confusion) / max(confusion.sum(), 1)), "clips": int(confusion.sum()),
                 "per_style_accuracy": per_style, "confusion": confusion.tolist(),
                 "mean_probabilities": {s: np.mean(v, 0).tolist() for s, v in probs.items() if v}}
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max(-1, keepdims=True))
+    return e / e.sum(-1, keepdims=True)
 
 
 def _flatten(params) -> dict:
