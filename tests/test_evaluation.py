@@ -149,4 +149,9 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     for row in paths["rows"]:
         assert row["frames"] == 40 and row["rollout_frames"] == 60 and 0.0 <= row["stance_fraction"] <= 1.0
         assert row["rollout_nonfinite_frames"] + row["rollout_frames_outside_5cm"] <= 60
+    # The report gives the share of rollout frames outside as a percentage of the JSON's fraction.
+    md_rows = [line for line in (tmp_path / "paths" / "paths.md").read_text().splitlines() if line.startswith("| moglow |")]
+    assert len(md_rows) == 4
+    for line, row in zip(md_rows, paths["rows"]):
+        assert f"| {100 * row['rollout_fraction_outside_5cm']:.2f}% |" in line
     assert cli.main(["evaluate", "--runs", runs[1], "--paths", "spiral", "--out", str(tmp_path / "p2")]) == 2

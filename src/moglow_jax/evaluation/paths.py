@@ -166,11 +166,14 @@ def _report(path: Path, summary: dict) -> None:
     cols = [("stance_fraction", "stance"), ("skate_fraction", "skating"), ("contact_speed_ms", "contact speed (m/s)"),
             ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"), ("frechet_kinetic", "Fréchet kinetic"),
             ("skate_fraction_locked", "skating, locked"), ("contact_speed_ms_locked", "contact speed, locked"),
-            ("root_shift_max_m", "root shift (m)"), ("rollout_fraction_outside_5cm", "10k rollout: > 5 cm outside"),
-            ("rollout_nonfinite_frames", "10k rollout: non-finite")]
-    def fmt(v):
+            ("root_shift_max_m", "root shift (m)"), ("rollout_fraction_outside_5cm", "long rollout: frames > 5 cm outside"),
+            ("rollout_nonfinite_frames", "long rollout: non-finite frames")]
+
+    def fmt(v, key=""):
         if v is None or (isinstance(v, float) and not np.isfinite(v)):
             return "–"
+        if key == "rollout_fraction_outside_5cm":  # a percentage: three decimals of a fraction read as one
+            return f"{100 * v:.2f}%"
         return f"{v:.3f}" if isinstance(v, float) else str(v)
 
     lines = [f"# Paths ({summary['split']} split for the real rows)", "",
@@ -179,5 +182,5 @@ def _report(path: Path, summary: dict) -> None:
         cells = " | ".join(fmt(real.get(k)) for k, _ in cols)
         lines.append(f"| real {content} clips ({real['clips']}) | – | – | {cells} |")
     for r in summary["rows"]:
-        lines.append(f"| {r['run']} | {r['path']} | {r['speed_ms']} | " + " | ".join(fmt(r.get(k)) for k, _ in cols) + " |")
+        lines.append(f"| {r['run']} | {r['path']} | {r['speed_ms']} | " + " | ".join(fmt(r.get(k), k) for k, _ in cols) + " |")
     path.write_text("\n".join(lines) + "\n")
