@@ -172,7 +172,7 @@ def _report(path: Path, summary: dict) -> None:
     def fmt(v, key=""):
         if v is None or (isinstance(v, float) and not np.isfinite(v)):
             return "–"
-        if key == "rollout_fraction_outside_5cm":  # a percentage: three decimals of a fraction read as one
+        if key == "rollout_fraction_outside_5cm":  # in percent, as the 1% target is stated
             return f"{100 * v:.2f}%"
         return f"{v:.3f}" if isinstance(v, float) else str(v)
 
