@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
                     rows.append(row)
                     print({k: row[k] for k in SHOWN}, flush=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    result = {"command": "python experiments/locomotion/rollout_drift.py " + " ".join(argv or __import__("sys").argv[1:]),
+    result = {"command": "python experiments/locomotion/rollout_drift.py " + " ".join(argv or sys.argv[1:]),
               "commit": commit, "run": args.run, "split": args.split, "excursion_m": EXCURSION_M, "rows": rows}
     report(result, args.out, shown=[{k: r[k] for k in (*SHOWN, "joints_most_outside")} for r in rows])
     return 0
