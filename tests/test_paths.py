@@ -30,13 +30,25 @@ def test_straight_walks_forward_at_the_speed():
 
 
 def test_figure_eight_crosses_itself_and_turns_both_ways():
-    root = paths.figure_eight(2000, FPS, speed=1.2)  # 100 s: more than one lap of the ~28 m loop
+    root = paths.figure_eight(2000, FPS, speed=1.2)  # 100 s: more than two laps of the 37.7 m loop
     np.testing.assert_allclose(_speeds(root), 1.2, rtol=0.02)
     turn = np.diff(root[:, 2])
     assert (turn > 1e-3).sum() > 100 and (turn < -1e-3).sum() > 100  # left and right turns
     # It comes back through its start (the crossing point of the eight) after a lap.
     back = np.hypot(root[100:, 0], root[100:, 1]).min()
     assert back < 0.1
+
+
+@pytest.mark.parametrize("speed", [1.2, 2.6])
+@pytest.mark.parametrize("name", sorted(paths.BUILT_IN))
+def test_built_in_paths_turn_no_faster_than_the_data(name, speed):
+    """The smoothed controls' turn rate stays within the bound set from the training clips' turn rates, at walking
+    and running speeds (a fixed 3 m figure-eight of the old shape turned at 3.5 rad/s when running)."""
+    _, controls = paths.make_path(name, 1200, FPS, speed=speed)
+    turn = np.abs(controls[:, 2]) * FPS
+    assert turn.max() <= paths.TURN_RATE_RAD_S * 1.01  # 720-point circles: within 0.5% of the exact arc
+    if name in ("circle", "figure-eight"):
+        assert np.median(turn) > 0.9 * paths.TURN_RATE_RAD_S  # they do turn, at that rate
 
 
 def test_stop_and_go_stands_still_then_walks_again():

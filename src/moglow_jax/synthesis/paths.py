@@ -65,16 +65,37 @@ def straight(num_frames: int, fps: float, speed: float = 1.2) -> np.ndarray:
     return path_to_root(np.array([[0.0, 0.0], [0.0, 1e6]]), np.full(num_frames, speed), fps)
 
 
-def circle(num_frames: int, fps: float, speed: float = 1.2, radius: float = 3.0) -> np.ndarray:
-    a = np.linspace(0, 2 * np.pi, 721)[:-1]
-    pts = np.stack([radius * (1 - np.cos(a)), radius * np.sin(a)], axis=-1)  # starts at origin heading +z, turns right
-    return path_to_root(pts, np.full(num_frames, speed), fps, closed=True)
+#: The built-in curves' turn rate (rad/s): a 3 m circle at walking speed, inside the 90th percentile of the training
+#: clips' turn rates both walking (0.49 rad/s) and running (0.43); ``experiments/locomotion/path_turn_rates.py``.
+TURN_RATE_RAD_S = 0.4
+#: The smallest default radius (m), the walking speed's.
+MIN_RADIUS_M = 3.0
 
 
-def figure_eight(num_frames: int, fps: float, speed: float = 1.2, radius: float = 3.0) -> np.ndarray:
-    a = np.linspace(0, 2 * np.pi, 1441)[:-1]
-    pts = np.stack([radius * np.sin(2 * a) / 2 * 2, radius * np.sin(a)], axis=-1)
-    pts = pts - pts[0]
+def turn_radius(speed: float) -> float:
+    """The built-in curves' default radius (m) at ``speed`` (m/s): 3 m, or wider where that would turn faster than
+    :data:`TURN_RATE_RAD_S` (6.5 m at the running speed 2.6 m/s)."""
+    return max(MIN_RADIUS_M, float(speed) / TURN_RATE_RAD_S)
+
+
+def _arc(radius: float, side: float, count: int) -> np.ndarray:
+    """A full circle of ``count`` points from the origin, heading +Z, turning right (``side=1``) or left (``-1``)."""
+    a = np.linspace(0, 2 * np.pi, count + 1)[:-1]
+    return np.stack([side * radius * (1 - np.cos(a)), radius * np.sin(a)], axis=-1)
+
+
+def circle(num_frames: int, fps: float, speed: float = 1.2, radius: float | None = None) -> np.ndarray:
+    """A circle turning right from the origin (heading +Z), of radius ``radius`` (default :func:`turn_radius`)."""
+    radius = turn_radius(speed) if radius is None else radius
+    return path_to_root(_arc(radius, 1.0, 720), np.full(num_frames, speed), fps, closed=True)
+
+
+def figure_eight(num_frames: int, fps: float, speed: float = 1.2, radius: float | None = None) -> np.ndarray:
+    """Two circles of ``radius`` (default :func:`turn_radius`) that touch at the origin: a right-hand loop, then a
+    left-hand one, crossing the start heading +Z each time; the turn rate is the circle's, its sign flips at the
+    crossing (the smoothing in :func:`make_path` spreads the flip over about half a second)."""
+    radius = turn_radius(speed) if radius is None else radius
+    pts = np.concatenate([_arc(radius, 1.0, 720), _arc(radius, -1.0, 720)])
     return path_to_root(pts, np.full(num_frames, speed), fps, closed=True)
 
 
