@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import numpy as np
 
@@ -10,11 +12,16 @@ from ..models import registry
 
 
 def make_eval(cfg):
-    """A jitted ``(params, batch) -> NLL`` for the run configuration ``cfg``, or None for a model without a likelihood."""
-    spec = registry.spec(cfg.model_type)
-    if spec.eval_nll is None:
+    """A jitted ``(params, batch) -> NLL`` for the run configuration ``cfg``, or None for a model without a likelihood
+    (one per model, the last 8 kept: scoring several runs of one model compiles once)."""
+    return _jitted_eval(registry.spec(cfg.model_type).eval_nll, cfg.model)
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted_eval(eval_nll, model):
+    if eval_nll is None:
         return None
-    return jax.jit(lambda params, batch: spec.eval_nll(cfg.model, params, batch))
+    return jax.jit(lambda params, batch: eval_nll(model, params, batch))
 
 
 def evaluate_windows(cfg, params, windows: dict, batch_size: int = 64, eval_fn=None) -> float:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +13,30 @@ from jax.sharding import PartitionSpec as P
 
 from ..models import registry
 from ..runs.config import TrainConfig
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_training(functions: tuple, model_type: str, model, optimizer_settings: tuple, devices: tuple):
+    from .optim import make_optimizer
+
+    spec = registry.spec(model_type)
+    optimizer = make_optimizer(*optimizer_settings)
+    step, replicated, data_sharding = data_parallel_step(TrainConfig(model_type=model_type, model=model), optimizer,
+                                                         list(devices))
+    init = jax.jit(lambda k, b: spec.init(model, k, b))
+    return optimizer, step, init, replicated, data_sharding
+
+
+def compiled_training(cfg: TrainConfig, devices) -> tuple:
+    """``(optimizer, step, init, replicated, data_sharding)`` for a run configuration: the optimizer of its
+    settings, the jitted data-parallel step (:func:`data_parallel_step`) and the jitted ``(key, batch) -> params``.
+    Kept per model, optimizer settings and devices (the last 8), so that a process training several runs of one
+    model (a resume, a notebook, the tests) traces and compiles them once; the step count and seed are not part of
+    them."""
+    settings = (cfg.peak_lr, cfg.warmup, cfg.floor_lr, cfg.clip_value, cfg.clip_norm)
+    spec = registry.spec(cfg.model_type)  # its functions are part of the key: a model registered anew recompiles
+    functions = (spec.init, spec.loss, spec.noise)
+    return _compiled_training(functions, cfg.model_type, cfg.model, settings, tuple(devices))
 
 
 def data_parallel_step(cfg: TrainConfig, optimizer, devices):

@@ -21,13 +21,12 @@ import numpy as np
 from ..data import dataset as D
 from ..data.rig import capture_rig
 from ..evaluation.likelihood import evaluate_windows, make_eval
-from ..models import registry
 from ..runs.config import RESUMABLE_KEYS, TrainConfig
 from ..runs.run_dir import Run
 from .data import model_batch, prepare_data
-from .optim import make_optimizer, noam_schedule
+from .optim import noam_schedule
 from .progress import Progress, plot_curves
-from .steps import data_parallel_step
+from .steps import compiled_training
 
 
 class TrainingError(RuntimeError):
@@ -123,16 +122,14 @@ def train(cfg: TrainConfig, run_dir, data_dir=None, resume: bool = False, progre
     devices = jax.devices()
     if cfg.batch_size % len(devices):
         raise TrainingError(f"batch_size {cfg.batch_size} must divide evenly over {len(devices)} devices")
-    optimizer = make_optimizer(cfg.peak_lr, cfg.warmup, cfg.floor_lr, cfg.clip_value, cfg.clip_norm)
-    step_fn, replicated, data_sharding = data_parallel_step(cfg, optimizer, devices)
+    optimizer, step_fn, init_fn, replicated, data_sharding = compiled_training(cfg, devices)
 
     def global_batch(raw):
         return {k: jax.make_array_from_process_local_data(data_sharding, v) for k, v in model_batch(cfg, raw).items()}
 
-    spec = registry.spec(cfg.model_type)
     key = jax.random.PRNGKey(cfg.seed)
     init_batch = model_batch(cfg, sampler.batch(-1, whole=True))  # the same on every process
-    params = jax.jit(lambda k, b: spec.init(cfg.model, k, b))(jax.random.fold_in(key, 1), init_batch)
+    params = init_fn(jax.random.fold_in(key, 1), init_batch)
     state = {"params": params, "opt_state": optimizer.init(params), "step": jnp.zeros((), jnp.int32), "key": key}
     state = jax.device_put(state, replicated)
     checkpoints = _Checkpointer(run, cfg.keep_checkpoints)
