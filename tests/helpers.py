@@ -3,6 +3,7 @@
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from moglow_jax.flows import FROZEN_KEYS
@@ -12,18 +13,20 @@ def perturb(params, key, scale=0.1):
     """Move every trainable leaf away from its init so that no test passes at an identity by luck.
 
     Random unit-triangular factors have inverses that grow exponentially with D unless their entries
-    shrink like 1/sqrt(D), so LU triangles are perturbed on that scale (as training keeps them).
+    shrink like 1/sqrt(D), so LU triangles are perturbed on that scale (as training keeps them). The noise is
+    numpy's, seeded from ``key``: eager jax.random calls would compile one program per leaf shape.
     """
     leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
-    keys = jax.random.split(key, max(len(leaves), 1))
+    rng = np.random.default_rng(np.asarray(key).ravel().tolist())
     out = []
-    for (path, leaf), k in zip(leaves, keys):
+    for path, leaf in leaves:
         names = {getattr(p, "key", None) for p in path}
         if names & FROZEN_KEYS:
             out.append(leaf)
             continue
         s = scale / np.sqrt(leaf.shape[-1]) if names & {"lower", "upper"} else scale
-        out.append(leaf + s * jax.random.normal(k, leaf.shape, leaf.dtype))
+        value = np.asarray(leaf)
+        out.append(jnp.asarray(value + (s * rng.standard_normal(value.shape)).astype(value.dtype)))
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
