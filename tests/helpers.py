@@ -13,20 +13,27 @@ def perturb(params, key, scale=0.1):
     """Move every trainable leaf away from its init so that no test passes at an identity by luck.
 
     Random unit-triangular factors have inverses that grow exponentially with D unless their entries
-    shrink like 1/sqrt(D), so LU triangles are perturbed on that scale (as training keeps them). The noise is
-    numpy's, seeded from ``key``: eager jax.random calls would compile one program per leaf shape.
+    shrink like 1/sqrt(D), so LU triangles are perturbed on that scale (as training keeps them). Called eagerly, the
+    noise is numpy's, seeded from ``key`` (eager jax.random draws would compile one program per leaf shape); under
+    a trace (inside jit), jax.random's.
     """
     leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
-    rng = np.random.default_rng(np.asarray(key).ravel().tolist())
+    traced = isinstance(key, jax.core.Tracer) or any(isinstance(leaf, jax.core.Tracer) for _, leaf in leaves)
+    if traced:
+        keys = jax.random.split(key, max(len(leaves), 1))
+    else:
+        rng = np.random.default_rng(np.asarray(key).ravel().tolist())
     out = []
-    for path, leaf in leaves:
+    for i, (path, leaf) in enumerate(leaves):
         names = {getattr(p, "key", None) for p in path}
         if names & FROZEN_KEYS:
             out.append(leaf)
             continue
         s = scale / np.sqrt(leaf.shape[-1]) if names & {"lower", "upper"} else scale
-        value = np.asarray(leaf)
-        out.append(jnp.asarray(value + (s * rng.standard_normal(value.shape)).astype(value.dtype)))
+        if traced:
+            out.append(leaf + s * jax.random.normal(keys[i], leaf.shape, leaf.dtype))
+        else:
+            out.append(jnp.asarray(np.asarray(leaf) + (s * rng.standard_normal(leaf.shape)).astype(leaf.dtype)))
     return jax.tree_util.tree_unflatten(treedef, out)
 
 

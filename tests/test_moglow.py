@@ -310,6 +310,16 @@ def test_compiled_sampler_equals_sample_in_float64(x64):
     # Two programs (jit of the whole rollout, and the rollout's scan called eagerly): XLA may fuse them differently
     # on another CPU, so equal to float64 rounding, not bit for bit.
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=1e-12)
+    # The rollout that sampling and evaluation share: the same poses, one compilation for every temperature.
+    rollout = registry.compiled_rollout("moglow", cfg)
+    np.testing.assert_allclose(np.asarray(rollout(params, key, controls, poses[:, : cfg.tau], 0.7, 6)), np.asarray(want),
+                               rtol=1e-12, atol=1e-12)
+    cold = mg.sample(cfg, params, key, controls, poses[:, : cfg.tau], 0.0, 6)
+    np.testing.assert_allclose(np.asarray(rollout(params, key, controls, poses[:, : cfg.tau], 0.0, 6)), np.asarray(cold),
+                               rtol=1e-12, atol=1e-12)
+    assert registry._jitted_rollout(registry.spec("moglow").rollout, cfg)._cache_size() == 1
+    with pytest.raises(ValueError, match="temperature must be a finite number >= 0, got -1"):
+        rollout(params, key, controls, poses[:, : cfg.tau], -1, 6)
 
 
 def test_latents_of_the_wrong_shape_are_named():

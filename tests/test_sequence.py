@@ -57,10 +57,10 @@ def test_one_frame_passes_equal_the_whole_sequence(name):
     for t in range(T):
         z_t, ld_t, after = inverse_step(state, x[:, t], c[:, t])
         # The parameters laid out for generation give the same step (its own arrays per copy, LU inverses, split
-        # weights).
+        # weights), to float32 rounding: an explicit inverse against triangular solves (float64: test_temporal_conv).
         for a, b in zip(jax.tree_util.tree_leaves(prepared(params, state, z_t, c[:, t])),
                         jax.tree_util.tree_leaves(forward_step(state, z_t, c[:, t]))):
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
         np.testing.assert_allclose(z_t, z[:, t], rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(ld_t, log_det[:, t], rtol=1e-4, atol=1e-5)
         x_t, ld_back, after_back = forward_step(state, z_t, c[:, t])  # inverts the step, same next state

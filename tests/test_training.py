@@ -219,11 +219,12 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     saved = json.loads((run / "config.json").read_text())
     assert saved["model"]["hidden"] == 8 and saved["steps"] == 6 and saved["model"]["pose_dim"] == 61
     out = tmp_path / "sample"
-    rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "40", "--render-frames",
+    # Every sample below has 20 frames: one compiled rollout serves them all.
+    rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "20", "--render-frames",
                    "10", "--samples", "2"])
     assert rc == 0
     z = np.load(out / "samples.npz")
-    assert z["world_positions"].shape == (2, 40 + 10, 21, 3)
+    assert z["world_positions"].shape == (2, 20 + 10, 21, 3)
     # The root follows the requested path: the hips' ground track matches the path's root.
     np.testing.assert_allclose(z["world_positions"][0, :, 0, [0, 2]].T, z["root"][:, :2], atol=1e-9)
     from PIL import Image

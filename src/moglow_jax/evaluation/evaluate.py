@@ -71,8 +71,8 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         if getattr(m, "global_dim", 0):
             vectors = [style_vector(c.style if c.style in D.STYLES else None) for c in clips]
             g = jnp.asarray(np.repeat(np.stack(vectors), samples, axis=0))
-        rolled = jax.jit(lambda p, k, g: spec.rollout(m, p, k, controls, x0, temperature, n, g))(params,
-                                                                                               jax.random.PRNGKey(seed), g)
+        rolled = registry.compiled_rollout(cfg.model_type, m)(params, jax.random.PRNGKey(seed), controls, x0, temperature,
+                                                              n, g)
         rolled = np.asarray(rolled).reshape(len(clips), samples, n, -1)
         outs = [rolled[i, :, tau - m.tau : len(c) - m.tau] for i, c in enumerate(cs)]
     return [normaliser.joints_and_contacts(np.asarray(out, np.float64)) for out in outs]

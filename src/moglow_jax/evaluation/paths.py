@@ -57,18 +57,13 @@ def _pieces(worlds, fps):
     return np.stack(out) if out else np.zeros((0, 2 * worlds[0].shape[1]))
 
 
-_compiled: dict = {}  # one compiled rollout per model configuration; every path of one length reuses it
-
-
 def _rollout(cfg, params, normaliser, controls: np.ndarray, x0: np.ndarray, temperature: float, seed: int):
-    """Joints ``(B, F, J, 3)`` and contacts for controls ``(B, F, C)`` (world units), frames after ``tau``."""
-    m, spec = cfg.model, registry.spec(cfg.model_type)
-    key = (cfg.model_type, m)
-    if key not in _compiled:
-        _compiled[key] = jax.jit(lambda p, k, c, x0, t, n: spec.rollout(m, p, k, c, x0, t, n), static_argnums=(4, 5))
+    """Joints ``(B, F, J, 3)`` and contacts for controls ``(B, F, C)`` (world units), frames after ``tau``; every
+    path of one length reuses one compiled rollout."""
+    m = cfg.model
     c = jnp.asarray(normaliser.controls(controls).astype(np.float32))
     n = controls.shape[1] - m.tau - m.lookahead
-    z = _compiled[key](params, jax.random.PRNGKey(seed), c, jnp.asarray(x0), float(temperature), int(n))
+    z = registry.compiled_rollout(cfg.model_type, m)(params, jax.random.PRNGKey(seed), c, jnp.asarray(x0), temperature, n)
     return normaliser.joints_and_contacts(np.asarray(z, np.float64))
 
 

@@ -54,9 +54,9 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
     import jax
     import jax.numpy as jnp
 
-    m, spec = cfg.model, registry.spec(cfg.model_type)
+    m = cfg.model
     g = jnp.asarray(np.repeat(np.eye(len(D.STYLES), dtype=np.float32), samples, axis=0))
-    compiled = jax.jit(lambda p, k, c, x0, n: spec.rollout(m, p, k, c, x0, temperature, n, g), static_argnums=4)
+    compiled = registry.compiled_rollout(cfg.model_type, m)
 
     def rollout(normaliser, controls):
         c = normaliser.controls(controls).astype(np.float32)
@@ -65,7 +65,7 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
                  else normaliser.poses(np.asarray(start_poses).reshape(-1, m.tau, m.pose_dim)).astype(np.float32))
         x0 = np.repeat(first, len(g) // len(first), axis=0)
         n = c.shape[1] - m.tau - m.lookahead
-        x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), jnp.asarray(x0), n))
+        x = np.asarray(compiled(params, jax.random.PRNGKey(seed), jnp.asarray(c), jnp.asarray(x0), temperature, n, g))
         x = np.concatenate([x0, x], axis=1)
         return normaliser.joints_and_contacts(x.astype(np.float64))[0]
 

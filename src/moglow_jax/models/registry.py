@@ -20,14 +20,21 @@ A :class:`ModelSpec` gives:
 * ``upgrade_params(params)``: parameters saved in an older layout, in the current one (run directories apply it
   when they load a checkpoint).
 
+:func:`compiled_rollout` is the jitted ``rollout`` that sampling and evaluation share: one compilation per model
+configuration and number of frames, whatever the temperature, controls or starting poses.
+
 ``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)``.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
+
+import jax
 
 from . import baselines, fixed_glow, moglow, windows
 
@@ -122,6 +129,27 @@ def spec(model_type: str) -> ModelSpec:
     if model_type not in SPECS:
         raise ValueError(f"unknown model_type {model_type!r}; choose from {sorted(SPECS)}")
     return SPECS[model_type]
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted_rollout(rollout: Callable, cfg):
+    return jax.jit(lambda p, k, c, x0, t, n, g: rollout(cfg, p, k, c, x0, t, n, g), static_argnums=5)
+
+
+def compiled_rollout(model_type: str, cfg) -> Callable:
+    """``rollout(params, key, controls, initial_poses, temperature, num_frames, global_cond=None)``: the model's
+    ``rollout``, jitted once per configuration (the last 16 kept) and number of frames; the temperature is an
+    argument, checked here (a finite number >= 0), so a new temperature does not compile again."""
+    jitted = _jitted_rollout(spec(model_type).rollout, cfg)
+
+    def rollout(params, key, controls, initial_poses, temperature, num_frames: int, global_cond=None):
+        value = float(temperature)
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"temperature must be a finite number >= 0, got {temperature}")
+        # A Python float is traced weakly typed: the poses' dtype, and no new compilation per value.
+        return jitted(params, key, controls, initial_poses, value, int(num_frames), global_cond)
+
+    return rollout
 
 
 def config_class(model_type: str) -> type:

@@ -62,8 +62,8 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
                 raise ValueError(f"style: the run takes {m.global_dim} global conditioning values (one per style of "
                                  f"{list(STYLES)}), got a vector of shape {vector.shape}")
             g = np.repeat(vector[None], num_samples, axis=0)
-        rollout = jax.jit(lambda p, k, c, x0, g: spec.rollout(m, p, k, c, x0, temperature, n, g))
-        z = np.asarray(rollout(params, key, jnp.asarray(c), jnp.asarray(x0), g))
+        rollout = registry.compiled_rollout(cfg.model_type, m)
+        z = np.asarray(rollout(params, key, jnp.asarray(c), jnp.asarray(x0), temperature, n, g))
         x = np.concatenate([x0, z], axis=1)[:, :f]
     return normaliser.joints_and_contacts(x.astype(np.float64))
 
