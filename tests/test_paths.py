@@ -34,6 +34,11 @@ def test_figure_eight_crosses_itself_and_turns_both_ways():
     np.testing.assert_allclose(_speeds(root), 1.2, rtol=0.02)
     turn = np.diff(root[:, 2])
     assert (turn > 1e-3).sum() > 100 and (turn < -1e-3).sum() > 100  # left and right turns
+    # Within the evaluation's 300-frame paths it already turns both ways (it is not the circle's first lap), at
+    # walking and running speed.
+    for speed in (1.2, 2.6):
+        turn = paths.make_path("figure-eight", 300, FPS, speed)[1][:, 2]
+        assert (turn > 1e-3).sum() > 60 and (turn < -1e-3).sum() > 60, speed
     # It comes back through its start (the crossing point of the eight) after a lap.
     back = np.hypot(root[100:, 0], root[100:, 1]).min()
     assert back < 0.1

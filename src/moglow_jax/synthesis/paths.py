@@ -91,11 +91,15 @@ def circle(num_frames: int, fps: float, speed: float = 1.2, radius: float | None
 
 
 def figure_eight(num_frames: int, fps: float, speed: float = 1.2, radius: float | None = None) -> np.ndarray:
-    """Two circles of ``radius`` (default :func:`turn_radius`) that touch at the origin: a right-hand loop, then a
-    left-hand one, crossing the start heading +Z each time; the turn rate is the circle's, its sign flips at the
-    crossing (the smoothing in :func:`make_path` spreads the flip over about half a second)."""
+    """Two circles of ``radius`` (default :func:`turn_radius`) that touch at their crossing point: a right-hand
+    loop and a left-hand one. It starts at the origin heading +Z on the far side of the right-hand loop, so half a
+    loop turning right comes first, then the crossing and the whole left-hand loop (a path of a few seconds turns
+    both ways, unlike the circle). The turn rate is the circle's; its sign flips at the crossing (the smoothing in
+    :func:`make_path` spreads the flip over about half a second)."""
     radius = turn_radius(speed) if radius is None else radius
     pts = np.concatenate([_arc(radius, 1.0, 720), _arc(radius, -1.0, 720)])
+    pts = np.roll(pts, -360, axis=0)  # start half-way round the right-hand loop, where it heads -Z ...
+    pts = pts[0] - pts  # ... turned by 180 degrees about that point: the origin, heading +Z, still turning right
     return path_to_root(pts, np.full(num_frames, speed), fps, closed=True)
 
 
