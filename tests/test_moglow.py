@@ -314,10 +314,12 @@ def test_compiled_sampler_equals_sample_in_float64(x64):
     rollout = registry.compiled_rollout("moglow", cfg)
     np.testing.assert_allclose(np.asarray(rollout(params, key, controls, poses[:, : cfg.tau], 0.7, 6)), np.asarray(want),
                                rtol=1e-12, atol=1e-12)
+    jitted = registry._jitted_rollout(registry.spec("moglow").rollout, cfg)
+    compiled = jitted._cache_size()  # this worker's other tests may have compiled it for other shapes
     cold = mg.sample(cfg, params, key, controls, poses[:, : cfg.tau], 0.0, 6)
     np.testing.assert_allclose(np.asarray(rollout(params, key, controls, poses[:, : cfg.tau], 0.0, 6)), np.asarray(cold),
                                rtol=1e-12, atol=1e-12)
-    assert registry._jitted_rollout(registry.spec("moglow").rollout, cfg)._cache_size() == 1
+    assert jitted._cache_size() == compiled  # another temperature, no new compilation
     with pytest.raises(ValueError, match="temperature must be a finite number >= 0, got -1"):
         rollout(params, key, controls, poses[:, : cfg.tau], -1, 6)
 

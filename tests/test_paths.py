@@ -39,7 +39,7 @@ def test_figure_eight_crosses_itself_and_turns_both_ways():
     for speed in (1.2, 2.6):
         turn = paths.make_path("figure-eight", 300, FPS, speed)[1][:, 2]
         assert (turn > 1e-3).sum() > 60 and (turn < -1e-3).sum() > 60, speed
-    # It comes back through its start (the crossing point of the eight) after a lap.
+    # It comes back through its start (half-way round the right-hand loop) after a lap.
     back = np.hypot(root[100:, 0], root[100:, 1]).min()
     assert back < 0.1
 

@@ -219,7 +219,7 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     saved = json.loads((run / "config.json").read_text())
     assert saved["model"]["hidden"] == 8 and saved["steps"] == 6 and saved["model"]["pose_dim"] == 61
     out = tmp_path / "sample"
-    # Every sample below has 20 frames: one compiled rollout serves them all.
+    # Every sample below has 20 frames, so the calls of one batch size reuse one compiled rollout.
     rc = cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "circle", "--frames", "20", "--render-frames",
                    "10", "--samples", "2"])
     assert rc == 0
