@@ -117,7 +117,8 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry
     # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).
     legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
-                                    if k not in ("foot_carry", "foot_carry_swing", "foot_carry_weight")})
+                                    if k not in ("foot_carry", "foot_carry_swing", "foot_carry_weight",
+                                                 "foot_carry_planted_factor")})
     assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
     with pytest.raises(ValueError, match="foot_carry_swing"):
         build_config("cpu", ["foot_carry_swing=velocity"])
@@ -127,6 +128,25 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
         replace(cfg.carry, weight="next")
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
+
+
+def test_the_planted_factor_scales_the_planted_spread_only(real):
+    """``planted_factor`` multiplies the measured planted spread (a harder pull below 1) and leaves the swinging
+    spread; a factor that is not a positive number is named, in the fit and in the training settings."""
+    clips, normaliser, cfg = real
+    fit = lambda factor: FootCarry.fit([c.features for c in clips], normaliser, clips[0].features.skeleton.pose_joints,
+                                       planted_factor=factor)
+    half = fit(0.5)
+    np.testing.assert_allclose(np.asarray(half.planted_scale), 0.5 * np.asarray(cfg.carry.planted_scale), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(half.swing_scale), np.asarray(cfg.carry.swing_scale), rtol=1e-12)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="foot_carry_planted_factor"):
+            fit(bad)
+    with pytest.raises(ValueError, match="foot_carry_planted_factor"):
+        build_config("demo", ["foot_carry_planted_factor=0"])
+    assert build_config("demo", ["foot_carry_planted_factor=0.5"]).foot_carry_planted_factor == 0.5
+    # Without a carry the factor has no effect and takes the value runs saved before it load with.
+    assert build_config("demo", ["foot_carry=false"]).foot_carry_planted_factor == 1.0
 
 
 QUICK = ["steps=4", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "flow_steps=2", "val_every=2",

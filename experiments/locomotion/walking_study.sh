@@ -44,6 +44,8 @@ case "${1:-rows}" in
       [carry_acceleration]="--set foot_carry_swing=acceleration"
       [carry_current]="--set foot_carry_weight=current"
       [carry_either]="--set foot_carry_weight=either"
+      [planted_half]="--set foot_carry_planted_factor=0.5"
+      [planted_quarter]="--set foot_carry_planted_factor=0.25"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do

@@ -101,19 +101,23 @@ class FootCarry:
             raise ValueError(f"FootCarry: the scales must be positive, got {self.planted_scale}, {self.swing_scale}")
 
     @classmethod
-    def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous") -> FootCarry:
+    def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous",
+            planted_factor: float = 1.0) -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
         contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
-        (``"either"``) is set. A skeleton without the carried joints or contacts, or with their features dropped as
+        (``"either"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the measured spread (below 1:
+        a harder pull; the likelihood is exact for any positive factor). A skeleton without the carried joints or contacts, or with their features dropped as
         constant, is an error naming what is missing."""
         if swing not in SWINGS:
             raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
         if weight not in WEIGHTS:
             raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
+        if not (np.isfinite(planted_factor) and planted_factor > 0):
+            raise ValueError(f"foot_carry_planted_factor must be a positive number, got {planted_factor!r}")
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -144,7 +148,7 @@ class FootCarry:
             spreads.append(np.sqrt(np.nanmean(d**2, axis=0)))  # (J, 3), about zero
         std = normaliser.pose_std[full]
         return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
-                   normaliser.pose_mean[contact], normaliser.pose_std[contact], np.maximum(spreads[0] / std, 1e-3),
+                   normaliser.pose_mean[contact], normaliser.pose_std[contact], np.maximum(planted_factor * spreads[0] / std, 1e-3),
                    np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight)
 
     def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -62,6 +63,10 @@ class TrainConfig:
     #: "either" (the larger: the frame a foot lands is held too; the ``demo`` and ``cpu`` presets), each measured on
     #: validation in experiments/locomotion/README.md.
     foot_carry_weight: str = "previous"
+    #: The carry's planted spread is this factor times the one measured on the training data (models.foot_carry):
+    #: below 1 a planted joint is drawn harder toward where it stood (the likelihood stays exact for any positive
+    #: factor; only what the flow finds easy to express changes). Measured in experiments/locomotion/README.md.
+    foot_carry_planted_factor: float = 1.0
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -250,7 +255,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, **model_changes))
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
-    for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous")):
+    for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous"),
+                         ("foot_carry_planted_factor", 1.0)):
         if not cfg.foot_carry and key not in dict(pairs):
             cfg = replace(cfg, **{key: default})  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
@@ -264,6 +270,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {cfg.foot_carry_swing!r}")
     if cfg.foot_carry_weight not in WEIGHTS:
         raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {cfg.foot_carry_weight!r}")
+    if not (math.isfinite(cfg.foot_carry_planted_factor) and cfg.foot_carry_planted_factor > 0):
+        raise ValueError(f"foot_carry_planted_factor must be a positive number, got {cfg.foot_carry_planted_factor!r}")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
