@@ -110,8 +110,8 @@ class FootCarry:
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
         contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
         (``"either"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the measured spread (below 1:
-        a harder pull; the likelihood is exact for any positive factor). A skeleton without the carried joints or contacts, or with their features dropped as
-        constant, is an error naming what is missing."""
+        a harder pull; the likelihood is exact for any positive factor). A skeleton without the carried joints or
+        contacts, or with their features dropped as constant, is an error naming what is missing."""
         if swing not in SWINGS:
             raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
         if weight not in WEIGHTS:
@@ -147,8 +147,9 @@ class FootCarry:
                 raise ValueError(f"foot_carry: the training clips have fewer than 2 {name} frames of some carried joint")
             spreads.append(np.sqrt(np.nanmean(d**2, axis=0)))  # (J, 3), about zero
         std = normaliser.pose_std[full]
+        planted_scale = np.maximum(planted_factor * spreads[0] / std, 1e-3)
         return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
-                   normaliser.pose_mean[contact], normaliser.pose_std[contact], np.maximum(planted_factor * spreads[0] / std, 1e-3),
+                   normaliser.pose_mean[contact], normaliser.pose_std[contact], planted_scale,
                    np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight)
 
     def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None):
