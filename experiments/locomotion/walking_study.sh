@@ -4,7 +4,6 @@
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe with the carry weighted by the previous contact, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
 #   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe as it is now (foot_carry_weight=either), to STEPS (default 4,500)
-#   experiments/locomotion/walking_study.sh main-planted_half    # the `cpu` recipe with half the measured planted spread, to STEPS (default 1,500)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -30,7 +29,6 @@ case "${1:-rows}" in
   main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" --set foot_carry_weight=previous ;;
   main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
   main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either ;;
-  main-planted_half) train cpu main-planted_half --set steps="${STEPS:-1500}" --set foot_carry_planted_factor=0.5 ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -47,7 +45,7 @@ case "${1:-rows}" in
       [carry_current]="--set foot_carry_weight=current"
       [carry_either]="--set foot_carry_weight=either"
       [planted_half]="--set foot_carry_planted_factor=0.5"
-      [planted_quarter]="--set foot_carry_planted_factor=0.25"
+      [planted_double]="--set foot_carry_planted_factor=2"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do
@@ -56,5 +54,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|main-either|main-planted_half|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|rows" >&2; exit 2 ;;
 esac
