@@ -20,6 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+import jax
 import numpy as np
 from motion_check import METRICS, check
 
@@ -46,8 +47,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, JAX backend {jax.default_backend()}"
     result = {"command": "python experiments/locomotion/demo_walk.py " + " ".join(argv or sys.argv[1:]),
-              "commit": commit, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, no GPU", "runs": {}}
+              "commit": commit, "machine": machine, "runs": {}}
     for run in args.runs:
         for t in args.temperatures:
             with tempfile.TemporaryDirectory() as tmp:

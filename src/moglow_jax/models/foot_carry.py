@@ -46,6 +46,17 @@ WEIGHTS = ("previous", "current", "either")
 SWINGS = ("step", "acceleration")
 
 
+def check_settings(swing: str, weight: str, planted_factor: float) -> None:
+    """Names the first of the carry's settings (``foot_carry_swing``, ``foot_carry_weight``,
+    ``foot_carry_planted_factor``) that is not one the carry accepts."""
+    if swing not in SWINGS:
+        raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
+    if weight not in WEIGHTS:
+        raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
+    if not (np.isfinite(planted_factor) and planted_factor > 0):
+        raise ValueError(f"foot_carry_planted_factor must be a positive number, got {planted_factor!r}")
+
+
 def carried_position(xp, p, control):
     """``q`` ``(..., J, 3)`` from the previous local positions ``p`` ``(..., J, 3)`` and the controls ``(..., 3)``
     (metres, radians; ``xp``: numpy or jax.numpy)."""
@@ -112,12 +123,7 @@ class FootCarry:
         (``"either"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the measured spread (below 1:
         a harder pull; the likelihood is exact for any positive factor). A skeleton without the carried joints or
         contacts, or with their features dropped as constant, is an error naming what is missing."""
-        if swing not in SWINGS:
-            raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
-        if weight not in WEIGHTS:
-            raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
-        if not (np.isfinite(planted_factor) and planted_factor > 0):
-            raise ValueError(f"foot_carry_planted_factor must be a positive number, got {planted_factor!r}")
+        check_settings(swing, weight, planted_factor)
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from ..models import moglow, registry
-from ..models.foot_carry import SWINGS, WEIGHTS
+from ..models.foot_carry import check_settings as check_carry_settings
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
 RENAMED_MODEL_KEYS = {"num_steps": "flow_steps"}
@@ -266,12 +265,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         from ..data.dataset import STYLES
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
-    if cfg.foot_carry_swing not in SWINGS:
-        raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {cfg.foot_carry_swing!r}")
-    if cfg.foot_carry_weight not in WEIGHTS:
-        raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {cfg.foot_carry_weight!r}")
-    if not (math.isfinite(cfg.foot_carry_planted_factor) and cfg.foot_carry_planted_factor > 0):
-        raise ValueError(f"foot_carry_planted_factor must be a positive number, got {cfg.foot_carry_planted_factor!r}")
+    check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor)
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
