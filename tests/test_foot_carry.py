@@ -15,7 +15,7 @@ from moglow_jax import cli
 from moglow_jax.data import dataset as D
 from moglow_jax.data import features as F
 from moglow_jax.models import moglow as mg
-from moglow_jax.models.foot_carry import CARRIED_JOINTS, LOW_RAMP, FootCarry, contact_heights
+from moglow_jax.models.foot_carry import CARRIED_JOINTS, FootCarry
 from moglow_jax.runs import Run, build_config
 from moglow_jax.runs.config import TrainConfig
 from moglow_jax.training import trainer
@@ -77,46 +77,6 @@ def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x
         np.testing.assert_allclose(log_r[:, others], 0.0, atol=1e-12)
 
 
-def test_the_departure_form_and_the_low_weight_on_real_walks(real, x64):
-    """``form="departure"``: a planted joint is ``q + r f``, so ``f = 0`` puts it where it stood in the world, and a
-    swinging one is ``f`` itself. ``low``: a joint without a contact but below its contact height counts as planted
-    in x and z (its height is weighted by the contact alone); one above ``LOW_RAMP`` times that height is free."""
-    clips, normaliser, cfg = real
-    tau, joints = cfg.tau, clips[0].features.skeleton.pose_joints
-    ratio = np.log(np.asarray(cfg.carry.planted_scale) / np.asarray(cfg.carry.swing_scale))
-    departure = replace(cfg.carry, form="departure")
-    low = replace(cfg.carry, low=True, low_height=contact_heights())
-    checked_low = checked_free = 0
-    for clip in clips:
-        f = clip.features
-        x = jnp.asarray(normaliser.poses(f.pose_vectors())[None], jnp.float64)
-        u = jnp.asarray(normaliser.controls(f.controls)[None], jnp.float64)
-        cond = mg.conditioning(cfg, x, u, jnp.zeros((1, 0)))
-        pose = x[:, tau:]
-        mu, log_sigma = (np.asarray(a)[0] for a in departure.affine(cond, cfg.pose_dim, tau, cfg.control_dim, pose))
-        at_zero = (mu * normaliser.pose_std + normaliser.pose_mean)[:, : 3 * len(joints)].reshape(-1, len(joints), 3)
-        world_before = F.place_poses(f.poses[tau - 1 : -1], f.root[tau - 1 : -1])
-        world_at_zero = F.place_poses(at_zero, f.root[tau:])
-        _, low_log_sigma = (np.asarray(a)[0] for a in low.affine(cond, cfg.pose_dim, tau, cfg.control_dim, pose))
-        for j, name in enumerate(CARRIED_JOINTS):
-            k = joints.index(name)
-            planted = f.contacts[tau - 1 : -1, j] > 0.5  # the fixture's weight: the previous frame's contact
-            np.testing.assert_allclose(world_at_zero[planted, k], world_before[planted, k], atol=1e-9)
-            np.testing.assert_allclose(log_sigma[planted][:, 3 * k : 3 * k + 3],
-                                       np.broadcast_to(ratio[j], (planted.sum(), 3)), rtol=1e-9)
-            np.testing.assert_allclose(mu[~planted][:, 3 * k : 3 * k + 3], 0.0, atol=1e-12)
-            np.testing.assert_allclose(log_sigma[~planted][:, 3 * k : 3 * k + 3], 0.0, atol=1e-12)
-            height = f.poses[tau:, k, 1]
-            h = contact_heights()[j]
-            lowered, free = ~planted & (height < h), ~planted & (height > LOW_RAMP * h)
-            got = low_log_sigma[lowered][:, 3 * k : 3 * k + 3]
-            np.testing.assert_allclose(got[:, [0, 2]], np.broadcast_to(ratio[j, [0, 2]], (lowered.sum(), 2)), rtol=1e-9)
-            np.testing.assert_allclose(got[:, 1], 0.0, atol=1e-12)
-            np.testing.assert_allclose(low_log_sigma[free][:, 3 * k : 3 * k + 3], 0.0, atol=1e-12)
-            checked_low, checked_free = checked_low + lowered.sum(), checked_free + free.sum()
-    assert checked_low > 10 and checked_free > 100, (checked_low, checked_free)
-
-
 def test_the_carry_predicts_planted_feet_far_better_than_the_previous_pose(real, x64):
     """On real walks a planted joint moves about 7 cm per frame in the root's frame; the point the carry draws it
     to is within a few millimetres (the median over the three clips' contact frames), and the factor r is small."""
@@ -158,7 +118,7 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).
     legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
                                     if k not in ("foot_carry", "foot_carry_swing", "foot_carry_weight",
-                                                 "foot_carry_planted_factor", "foot_carry_form", "foot_carry_low")})
+                                                 "foot_carry_planted_factor")})
     assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
     with pytest.raises(ValueError, match="foot_carry_swing"):
         build_config("cpu", ["foot_carry_swing=velocity"])
@@ -166,18 +126,6 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
         build_config("cpu", ["foot_carry_weight=next"])
     with pytest.raises(ValueError, match="foot_carry_weight"):
         replace(cfg.carry, weight="next")
-    with pytest.raises(ValueError, match="foot_carry_form"):
-        build_config("cpu", ["foot_carry_form=velocity"])
-    with pytest.raises(ValueError, match="low_height"):
-        replace(cfg.carry, low=True)
-    # The variants round-trip through a run's saved configuration; carries saved before them load as "pull", not low.
-    for variant in (replace(cfg.carry, form="departure"), replace(cfg.carry, low=True, low_height=contact_heights())):
-        saved = TrainConfig(model=replace(cfg, carry=variant), preset="demo", foot_carry=True)
-        assert TrainConfig.from_dict(json.loads(json.dumps(saved.to_dict()))) == saved
-    before = train_cfg.to_dict()
-    for key in ("form", "low", "low_height"):
-        before["model"]["carry"].pop(key)
-    assert TrainConfig.from_dict(before) == train_cfg
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

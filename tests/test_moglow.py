@@ -91,21 +91,14 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("weight,form,low", [("previous", "pull", False), ("current", "pull", False),
-                                             ("either", "pull", False), ("either", "departure", False),
-                                             ("previous", "pull", True), ("either", "departure", True)])
-def test_carry_log_det_is_its_jacobian(weight, form, low, x64):
+@pytest.mark.parametrize("weight", ["previous", "current", "either"])
+def test_carry_log_det_is_its_jacobian(weight, x64):
     """The carry's log-determinant per frame is log |det d(carry_normalise)/dx| (float64, autodiff Jacobian), for
-    contacts inside and outside [0, 1], either form, with and without the low joints' weight; generating inverts it."""
-    # The second joint's height is 0.1 + 0.04 * 1.5 * N(0, 1) metres: often inside its low ramp [0.1, 0.125].
-    carry = replace(VARIANTS["foot_carry"].carry, weight=weight, form=form, low=low, low_height=(0.14, 0.1) if low else ())
-    cfg = replace(VARIANTS["foot_carry"], carry=carry)
+    contacts inside and outside [0, 1]; generating inverts it."""
+    cfg = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry, weight=weight))
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
-    cond = jax.random.normal(k1, (32, cfg.tau * (cfg.pose_dim + cfg.control_dim) + cfg.control_dim), jnp.float64)
-    x = jax.random.normal(k2, (32, cfg.pose_dim), jnp.float64) * 1.5
-    if low:
-        height = x[:, 4] * 0.04 + 0.1
-        assert int(jnp.sum((height > 0.1) & (height < 0.125))) >= 3  # the ramp, where the weight depends on the height
+    cond = jax.random.normal(k1, (6, cfg.tau * (cfg.pose_dim + cfg.control_dim) + cfg.control_dim), jnp.float64)
+    x = jax.random.normal(k2, (6, cfg.pose_dim), jnp.float64) * 1.5
     y, log_det = mg.carry_normalise(cfg, x, cond)
     jac = jax.jit(jax.vmap(jax.jacfwd(lambda v, c: mg.carry_normalise(cfg, v, c)[0])))(x, cond)
     np.testing.assert_allclose(log_det, jnp.linalg.slogdet(jac)[1], rtol=1e-10, atol=1e-10)

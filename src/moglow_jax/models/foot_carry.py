@@ -26,14 +26,6 @@ triangular (the inverse reads them first). Either way the likelihood stays exact
 current contact that frame swings freely, with the previous one it is drawn toward ``q`` and the flow must undo it.
 (With data dropout a dropped previous pose reads as zeros, the mean pose: the map stays a bijection, but carries
 nothing useful there.)
-
-Two variants, each measured on validation (experiments/locomotion/README.md). ``form="departure"``: the flow outputs a
-planted joint's departure from ``q`` instead of its position, ``x_t = w q + (1 - w + w r) f`` (for ``w = 1``,
-``x_t = q + r f``), so the flow's mean for a planted joint is about 0 instead of ``q``, which it would have to compute
-from its conditioning; a swinging joint is still a position. ``low=True``: a joint's horizontal coordinates count as
-planted also where the joint itself is low in the frame (below its contact height ``h``, fading out at
-``LOW_RAMP * h``), whatever its contact says, ``w_xz = max(w, low(y_t))``; its height is carried by the contact alone
-and is mapped first, so the map stays triangular and its log-determinant is still ``-sum(log sigma)``.
 """
 
 from __future__ import annotations
@@ -43,7 +35,7 @@ from dataclasses import dataclass, fields
 import jax.numpy as jnp
 import numpy as np
 
-from ..data.features import CONTACT_HEIGHT_M, CONTACT_JOINTS
+from ..data.features import CONTACT_JOINTS
 
 #: The joints carried: those with a contact feature, each paired with its own.
 CARRIED_JOINTS = CONTACT_JOINTS
@@ -52,24 +44,11 @@ CARRIED_JOINTS = CONTACT_JOINTS
 WEIGHTS = ("previous", "current", "either")
 #: How the swinging spread is measured (:meth:`FootCarry.fit`).
 SWINGS = ("step", "acceleration")
-#: What the flow outputs for a planted joint: its position, drawn toward ``q`` (``"pull"``), or its departure from
-#: ``q`` (``"departure"``, so the flow need not compute ``q`` itself).
-FORMS = ("pull", "departure")
-#: With ``low``, a joint counts as planted (horizontally) below its contact height ``h``, not above ``LOW_RAMP * h``,
-#: linearly in between.
-LOW_RAMP = 1.25
 
 
-def contact_heights() -> tuple[float, ...]:
-    """Each carried joint's contact height in metres (:data:`moglow_jax.data.features.CONTACT_HEIGHT_M`)."""
-    return tuple(CONTACT_HEIGHT_M[n.split("_")[0]] for n in CARRIED_JOINTS)
-
-
-def check_settings(swing: str, weight: str, planted_factor: float, form: str = "pull") -> None:
+def check_settings(swing: str, weight: str, planted_factor: float) -> None:
     """Names the first of the carry's settings (``foot_carry_swing``, ``foot_carry_weight``,
-    ``foot_carry_planted_factor``, ``foot_carry_form``) that is not one the carry accepts."""
-    if form not in FORMS:
-        raise ValueError(f"foot_carry_form must be one of {', '.join(FORMS)}, got {form!r}")
+    ``foot_carry_planted_factor``) that is not one the carry accepts."""
     if swing not in SWINGS:
         raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
     if weight not in WEIGHTS:
@@ -95,9 +74,7 @@ class FootCarry:
     and ``std`` the normaliser's statistics of its coordinates, ``contact_mean`` and ``contact_std`` those of its
     contact, ``planted_scale`` and ``swing_scale`` (``s_planted``, ``s_swing``: normalised units, per coordinate);
     ``control_mean``, ``control_std``: of ``(lateral, forward, dtheta)``; ``weight``: whose contact weights the
-    map (:data:`WEIGHTS`); ``form``: what the flow outputs for a planted joint (:data:`FORMS`); ``low``: a joint's
-    horizontal coordinates also count as planted where the joint is low in the frame itself (:data:`LOW_RAMP`), below
-    ``low_height`` (metres, per joint).
+    map (:data:`WEIGHTS`).
     """
 
     index: tuple[tuple[int, int, int], ...]
@@ -111,23 +88,13 @@ class FootCarry:
     control_mean: tuple[float, float, float]
     control_std: tuple[float, float, float]
     weight: str = "previous"
-    form: str = "pull"
-    low: bool = False
-    low_height: tuple[float, ...] = ()
 
     def __post_init__(self):
         if self.weight not in WEIGHTS:
             raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {self.weight!r}")
-        if self.form not in FORMS:
-            raise ValueError(f"foot_carry_form must be one of {', '.join(FORMS)}, got {self.form!r}")
-        if not isinstance(self.low, bool):
-            raise ValueError(f"foot_carry_low must be true or false, got {self.low!r}")
         # From JSON lists become tuples, so the configuration stays hashable.
         for f in fields(self):
-            if f.name in ("weight", "form", "low"):
-                continue
-            if f.name == "low_height" and not self.low:
-                object.__setattr__(self, f.name, ())
+            if f.name == "weight":
                 continue
             cast = int if f.name.endswith("index") else float
             value = np.asarray(getattr(self, f.name), dtype=np.float64)
@@ -141,15 +108,12 @@ class FootCarry:
                              f"statistics; got shapes { {f.name: np.shape(getattr(self, f.name)) for f in fields(self)} }")
         if len(self.control_mean) != 3 or len(self.control_std) != 3:
             raise ValueError("FootCarry: the control has 3 features (lateral, forward, dtheta)")
-        if self.low and (len(self.low_height) != n or min(self.low_height) <= 0):
-            raise ValueError(f"FootCarry: low=True needs a positive contact height per carried joint ({n}), got "
-                             f"low_height={self.low_height}")
         if min(min(row) for row in self.planted_scale + self.swing_scale) <= 0:
             raise ValueError(f"FootCarry: the scales must be positive, got {self.planted_scale}, {self.swing_scale}")
 
     @classmethod
     def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous",
-            planted_factor: float = 1.0, form: str = "pull", low: bool = False) -> FootCarry:
+            planted_factor: float = 1.0) -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
@@ -157,10 +121,9 @@ class FootCarry:
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
         contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
         (``"either"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the measured spread (below 1:
-        a harder pull; the likelihood is exact for any positive factor). ``form`` (:data:`FORMS`) and ``low`` are saved
-        as given (the class docstring). A skeleton without the carried joints or contacts, or with their features
-        dropped as constant, is an error naming what is missing."""
-        check_settings(swing, weight, planted_factor, form)
+        a harder pull; the likelihood is exact for any positive factor). A skeleton without the carried joints or
+        contacts, or with their features dropped as constant, is an error naming what is missing."""
+        check_settings(swing, weight, planted_factor)
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -193,18 +156,15 @@ class FootCarry:
         planted_scale = np.maximum(planted_factor * spreads[0] / std, 1e-3)
         return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
                    normaliser.pose_mean[contact], normaliser.pose_std[contact], planted_scale,
-                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight, form,
-                   bool(low), contact_heights() if low else ())
+                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight)
 
-    def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None, pose_is_flow_output: bool = False):
+    def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None):
         """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, such that ``x_t = mu + exp(log_sigma) * f``
-        (``form="pull"``: ``mu = (1 - r_t) q``, ``log_sigma = log r_t``; ``"departure"``: ``mu = w q``,
-        ``log_sigma = log(1 - w + w r)``), from ``cond_t`` ``(..., cond_dim)`` (the layout of
-        :func:`moglow_jax.models.windows.conditioning`: the previous pose is its ``tau``-th pose slot, the current
-        control its ``tau + 1``-th control slot); 0 outside the carried features. ``pose`` ``(..., pose_dim)``: ``x_t``
-        or, with ``pose_is_flow_output``, ``f``; they agree on the contact features the map passes unchanged, and with
-        ``low`` the joint's height is read from ``x_t`` (or computed from ``f`` first). Read (and required) unless
-        ``weight="previous"`` and not ``low``."""
+        (``mu = (1 - r_t) q``, ``log_sigma = log r_t``), from ``cond_t`` ``(..., cond_dim)``
+        (the layout of :func:`moglow_jax.models.windows.conditioning`: the previous pose is its ``tau``-th pose
+        slot, the current control its ``tau + 1``-th control slot); 0 outside the carried features. ``pose``
+        ``(..., pose_dim)``: ``x_t`` or ``f``, which agree on the contact features the map passes unchanged; read
+        (and required) unless ``weight="previous"``."""
         dtype = cond.dtype
         const = lambda v: jnp.asarray(v, dtype)
         prev = cond[..., (tau - 1) * pose_dim : tau * pose_dim]
@@ -212,8 +172,8 @@ class FootCarry:
         control = cond[..., offset : offset + 3] * const(self.control_std) + const(self.control_mean)
         index = np.asarray(self.index)
         p = prev[..., index] * const(self.std) + const(self.mean)  # (..., J, 3) metres
-        if (self.weight != "previous" or self.low) and pose is None:
-            raise ValueError(f"FootCarry.affine: weight={self.weight!r}, low={self.low} reads the frame itself; pass pose")
+        if self.weight != "previous" and pose is None:
+            raise ValueError(f"FootCarry.affine: weight={self.weight!r} reads the frame's own contacts; pass pose")
         contact = lambda v: jnp.clip(v[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean),
                                      0.0, 1.0)
         if self.weight == "previous":
@@ -223,26 +183,8 @@ class FootCarry:
         else:
             w = jnp.maximum(contact(prev), contact(pose))
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
-        log_r = jnp.log(const(self.planted_scale) / const(self.swing_scale))
-
-        def map_for(w3):  # w3 (..., J, 3): each coordinate's weight
-            if self.form == "pull":
-                log_sigma = w3 * log_r
-                return (1 - jnp.exp(log_sigma)) * q, log_sigma
-            return w3 * q, jnp.log1p(w3 * jnp.expm1(log_r))
-
-        w3 = jnp.broadcast_to(w[..., None], q.shape)
-        mu, log_sigma = map_for(w3)
-        if self.low:
-            # The height, carried by the contact alone, comes first; it then weights the horizontal coordinates.
-            y = pose[..., index[:, 1]]
-            if pose_is_flow_output:
-                y = mu[..., 1] + jnp.exp(log_sigma[..., 1]) * y
-            height = y * const(self.std)[:, 1] + const(self.mean)[:, 1]
-            h = const(self.low_height)
-            low = jnp.clip((LOW_RAMP * h - height) / ((LOW_RAMP - 1) * h), 0.0, 1.0)
-            w_ground = jnp.maximum(w, low)
-            mu, log_sigma = map_for(jnp.stack([w_ground, w, w_ground], axis=-1))
+        log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
+        mu = (1 - jnp.exp(log_sigma)) * q
         flat = index.ravel().tolist()
         zeros = jnp.zeros(cond.shape[:-1] + (pose_dim,), dtype)
         shape = cond.shape[:-1] + (index.size,)

@@ -168,7 +168,7 @@ def carry_generate(cfg: MoGlowConfig, y: Array, cond: Array) -> Array:
     """``mu + sigma * y``: the pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`)."""
     if cfg.carry is None:
         return y
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y, pose_is_flow_output=True)
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
     return mu + jnp.exp(log_sigma) * y
 
 

@@ -66,12 +66,6 @@ class TrainConfig:
     #: below 1 a planted joint is drawn harder toward where it stood (the likelihood stays exact for any positive
     #: factor; only what the flow finds easy to express changes). Measured in experiments/locomotion/README.md.
     foot_carry_planted_factor: float = 1.0
-    #: What the flow outputs for a planted joint (models.foot_carry.FORMS): its position, drawn toward where it stood
-    #: ("pull"), or its departure from there ("departure"). Measured in experiments/locomotion/README.md.
-    foot_carry_form: str = "pull"
-    #: A joint low in the frame itself (below its contact height) counts as planted horizontally whatever its contact
-    #: says (models.foot_carry). Measured in experiments/locomotion/README.md.
-    foot_carry_low: bool = False
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -261,7 +255,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
     for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous"),
-                         ("foot_carry_planted_factor", 1.0), ("foot_carry_form", "pull"), ("foot_carry_low", False)):
+                         ("foot_carry_planted_factor", 1.0)):
         if not cfg.foot_carry and key not in dict(pairs):
             cfg = replace(cfg, **{key: default})  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
@@ -271,7 +265,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         from ..data.dataset import STYLES
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
-    check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor, cfg.foot_carry_form)
+    check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor)
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
