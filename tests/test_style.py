@@ -20,7 +20,7 @@ from moglow_jax.models import moglow as mg
 from moglow_jax.runs import Run
 from moglow_jax.runs.config import TrainConfig
 from moglow_jax.synthesis import paths as P
-from moglow_jax.synthesis.styles import blend, style_vector
+from moglow_jax.synthesis.styles import blend, strengthen, style_strengths, style_vector
 
 from .conftest import x64_context
 
@@ -41,6 +41,26 @@ def test_style_requests_are_convex_combinations_of_the_one_hot_styles():
                        ("elderly=0", "sum to 0"), ("elderly=x", "must be a number")):
         with pytest.raises(ValueError, match=match):
             style_vector(bad)
+
+
+def test_a_style_strength_moves_the_request_away_from_the_even_mixture():
+    """``strengthen(v, k) - u == k (v - u)`` with ``u = 1/7`` (1: the request unchanged), still summing to 1; strengths
+    per style, and bad ones named."""
+    even = np.full(7, 1 / 7)
+    for request in ("elderly", "elderly=3,youthful=1"):
+        v = style_vector(request)
+        np.testing.assert_allclose(strengthen(v, 1.0), v, atol=1e-7)
+        for k in (0.5, 2.0, 6.0):
+            s = strengthen(v, k)
+            np.testing.assert_allclose(s - even, k * (v - even), atol=1e-6)
+            assert s.sum() == pytest.approx(1.0, abs=1e-5)
+    assert strengthen(style_vector("elderly"), 3.0).min() < 0  # past the one-hot vector: outside the training data
+    assert style_strengths(None) == dict.fromkeys(STYLES, 1.0) and style_strengths("2") == dict.fromkeys(STYLES, 2.0)
+    assert style_strengths("elderly=6,active=1.5") == {**dict.fromkeys(STYLES, 1.0), "elderly": 6.0, "active": 1.5}
+    for bad, match in (("0", "finite number > 0"), ("elderly=-1", "finite number > 0"), ("grumpy=2", "unknown style"),
+                       ("elderly=x", "must be a number"), ("inf", "finite number > 0")):
+        with pytest.raises(ValueError, match=match):
+            style_strengths(bad)
 
 
 def test_a_style_run_saved_before_loads_and_computes_the_same():
@@ -115,6 +135,12 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         shared = _styles_rollout(cfg, params, 2, 1.0, 0)(normaliser, controls)
         each = _styles_rollout(cfg, params, 2, 1.0, 0)(normaliser, np.stack([controls] * len(STYLES)))
         np.testing.assert_allclose(each, shared, atol=1e-6)
+        # A strength for one style changes that style's samples only (same keys: the others are bit for bit the same).
+        elderly = STYLES.index("elderly")
+        strong = _styles_rollout(cfg, params, 2, 1.0, 0, style_strength={"elderly": 3.0})(normaliser, controls)
+        rows = np.arange(len(shared)) // 2 == elderly
+        np.testing.assert_array_equal(strong[~rows], shared[~rows])
+        assert np.abs(strong[rows, tau:] - shared[rows, tau:]).max() > 1e-7  # the quick run reads its vector faintly
         assert "| elderly |" in (out / "style" / "style.md").read_text()
         assert cli.main(base + ["--judge", str(tmp_path / "nowhere")]) == 2
         assert "is not a style judge" in capsys.readouterr().err
@@ -126,6 +152,9 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         started = json.loads((samples / "summary.json").read_text())["start"]
         assert started.startswith(Run(run).start("elderly")["clip"])
         assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--style", "grumpy"]) == 2
+        assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--style", "elderly",
+                         "--style-strength", "0"]) == 2
+        assert "style strength must be a finite number > 0" in capsys.readouterr().err
     finally:
         os.environ.pop("MOGLOW_CACHE", None)
 

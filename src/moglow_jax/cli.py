@@ -48,7 +48,7 @@ def cmd_sample(args) -> int:
 
     out = generate(args.run, args.out, args.path, args.frames, args.temperature, args.samples, args.seed, args.speed,
                    args.csv, args.render_frames, args.style, bvh=args.bvh, bvh_fps=args.bvh_fps,
-                   foot_locking=not args.no_foot_locking, start=args.start)
+                   foot_locking=not args.no_foot_locking, start=args.start, style_strength=args.style_strength)
     print(json.dumps(out, indent=2))
     return 0
 
@@ -117,7 +117,8 @@ def _style_section(args) -> None:
               f"written by `moglow-jax judge`)", file=sys.stderr)
         return
     evaluate_style(styled, Path(args.out) / "style", args.judge, args.split, args.data, max(1, min(args.samples, 3)),
-                   args.max_clips, args.seed, args.temperature, start="style" if args.start == "real" else "mean")
+                   args.max_clips, args.seed, args.temperature, start="style" if args.start == "real" else "mean",
+                   style_strength=args.style_strength)
 
 
 def cmd_evaluate(args) -> int:
@@ -188,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--style", default=None,
                    help="style-conditioned runs: a style (elderly) or a mixture (elderly=0.5,youthful=0.5); default normal")
+    s.add_argument("--style-strength", type=float, default=1.0,
+                   help="style-conditioned runs: how far the request is pushed from the even mixture of the seven "
+                        "styles (1: the request; 2-6 exaggerate it, which some styles need to be read along a path)")
     s.add_argument("--render-frames", type=int, default=300,
                    help="frames of the motion to animate (default 300: 15 s at 20 fps; the GIF shows 10 per second; "
                         "0: no animation, the still picture only)")
@@ -241,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "training walk of that style (real, as `sample --style` does) or from the mean pose")
     e.add_argument("--judge", default=None,
                    help="a style judge's folder (`moglow-jax judge`): also score style-conditioned runs' style control")
+    e.add_argument("--style-strength", default="1",
+                   help="with --judge: each request's strength, one number (2) or one per style (elderly=6,active=1)")
     e.set_defaults(func=cmd_evaluate)
 
     j = sub.add_parser("judge", help="train a style (and content) classifier on the train split, to judge samples' style")

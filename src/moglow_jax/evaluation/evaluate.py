@@ -25,7 +25,7 @@ from ..data import folders
 from ..data.features import Skeleton, place_poses
 from ..models import registry
 from ..runs.run_dir import Run, load_params
-from ..synthesis.styles import style_vector
+from ..synthesis.styles import strengthen, style_strengths, style_vector
 from . import metrics as M
 from .likelihood import evaluate_windows
 
@@ -45,7 +45,8 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mism
     return D.spread(clips, max_clips)
 
 
-def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0) -> list[tuple]:
+def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0,
+              style_strength: float | dict = 1.0) -> list[tuple]:
     """Per clip: local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip and their sampled contacts
     ``(S, F - tau, 4)`` (``None`` for a model without them).
 
@@ -53,7 +54,8 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
     for the whole evaluation): controls after a clip's end repeat its last control, and, the rollout being
     causal, frames after the end never influence the frames kept. Their latents come from one key per seed.
     The fixed-length model samples each clip on its own (its windows see the whole clip's controls).
-    A style-conditioned model is asked for each clip's own style."""
+    A style-conditioned model is asked for each clip's own style (at ``style_strength``, one number or one per
+    style, :func:`moglow_jax.synthesis.styles.style_strengths`)."""
     m, spec = cfg.model, registry.spec(cfg.model_type)
     xs = [normaliser.poses(c.features.pose_vectors()).astype(np.float32) for c in clips]
     cs = [normaliser.controls(c.features.controls).astype(np.float32) for c in clips]
@@ -69,7 +71,9 @@ def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
         n = longest - m.tau
         g = None
         if getattr(m, "global_dim", 0):
-            vectors = [style_vector(c.style if c.style in D.STYLES else None) for c in clips]
+            strength = style_strengths(style_strength)
+            vectors = [strengthen(style_vector(name), strength[name])
+                       for name in (c.style if c.style in D.STYLES else "normal" for c in clips)]
             g = jnp.asarray(np.repeat(np.stack(vectors), samples, axis=0))
         rolled = registry.compiled_rollout(cfg.model_type, m)(params, jax.random.PRNGKey(seed), controls, x0, temperature,
                                                               n, g)

@@ -29,6 +29,7 @@ from ..data.starts import style_starts
 from ..models import registry
 from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
+from ..synthesis.styles import strengthen, style_strengths
 from .evaluate import _generate, motion_metrics
 from .paths import CONTENT, SPEEDS
 from .style_judge import StyleJudge
@@ -45,7 +46,8 @@ def _accuracy(judged: dict, style: str) -> float:
     return judged["per_style_accuracy"].get(style, float("nan"))
 
 
-def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, start_poses: np.ndarray | None = None):
+def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, start_poses: np.ndarray | None = None,
+                    style_strength: float | dict = 1.0):
     """``rollout(normaliser, controls (F, 3)) -> local poses (7 * samples, F, J, 3)``: every style's samples along
     one path in one batch (style ``i``'s samples first at ``i * samples``), compiled once for every path of the same
     length; they start from ``start_poses``, pose vectors in the data's units, ``(tau, D)`` for every style or
@@ -55,7 +57,9 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
     import jax.numpy as jnp
 
     m = cfg.model
-    g = jnp.asarray(np.repeat(np.eye(len(D.STYLES), dtype=np.float32), samples, axis=0))
+    strength = style_strengths(style_strength)
+    vectors = np.stack([strengthen(row, strength[name]) for row, name in zip(np.eye(len(D.STYLES), dtype=np.float32), D.STYLES)])
+    g = jnp.asarray(np.repeat(vectors, samples, axis=0))
     compiled = registry.compiled_rollout(cfg.model_type, m)
 
     def rollout(normaliser, controls):
@@ -102,11 +106,13 @@ def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarr
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
                    seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
                    path_frames: int = 200, start: str = "style", path_samples: int | None = None,
-                   path_speed: str = "walk") -> dict:
+                   path_speed: str = "walk", style_strength: float | dict = 1.0) -> dict:
     """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``style``,
     ``walk`` or ``mean``): where the path samples start; ``path_speed`` (``walk`` or ``style``): how fast each style
     walks the paths (the module's docstring); ``path_samples``: samples per style along each path (default
-    ``samples``)."""
+    ``samples``); ``style_strength``: each request's strength, one number or one per style
+    (:func:`moglow_jax.synthesis.styles.style_strengths`)."""
+    style_strength = style_strengths(style_strength)  # names a bad strength before anything is loaded
     if start not in ("style", "walk", "mean"):
         raise ValueError(f"evaluate_style: start must be 'style', 'walk' or 'mean', got {start!r}")
     if path_speed not in ("walk", "style"):
@@ -130,7 +136,7 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         joints = list(clips[0].features.skeleton.pose_joints)
         toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
         real = judge.judge_clips([(c.features.poses, c.features.controls, c.style) for c in clips])
-        generated = _generate(cfg, params, normaliser, clips, samples, seed, m.tau, temperature)
+        generated = _generate(cfg, params, normaliser, clips, samples, seed, m.tau, temperature, style_strength)
         sampled = [(poses[s], c.features.controls[m.tau :], c.style)
                    for c, (poses, _) in zip(clips, generated) for s in range(samples)]
         along_controls = judge.judge_clips(sampled)
@@ -140,7 +146,7 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         along_paths = {}
         path_start, start_poses = path_start_poses(Run(run), cfg, start, data_dir)
         per_path = path_samples or samples
-        rollout = _styles_rollout(cfg, params, per_path, temperature, seed, start_poses)
+        rollout = _styles_rollout(cfg, params, per_path, temperature, seed, start_poses, style_strength)
         speeds = (style_walk_speeds(clips, cfg.fps) if path_speed == "style"
                   else {style: SPEEDS["walk"] for style in D.STYLES})
         path_worlds = {s: [] for s in D.STYLES}
@@ -170,7 +176,7 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
             }
         met = all(min(r["ratio_controls"], r["ratio_paths"]) >= TARGET_RATIO for r in per_style.values())
         row = {"run": Path(run).name, "split": split, "samples": samples, "path_samples": per_path,
-               "temperature": temperature,
+               "temperature": temperature, "style_strength": style_strength,
                "clips": len(clips), "judge": str(judge_dir), "path_start": path_start,
                "path_speeds": speeds, "real": real,
                "along_controls": along_controls,

@@ -22,16 +22,18 @@ from ..data.features import place_poses
 from ..models import registry
 from ..runs.run_dir import Run
 from . import paths, render
-from .styles import style_vector
+from .styles import check_strength, strengthen, style_vector
 
 
 def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int,
-                   style=None, start_poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+                   style=None, start_poses: np.ndarray | None = None,
+                   style_strength: float = 1.0) -> tuple[np.ndarray, np.ndarray | None]:
     """Local poses ``(samples, F, J, 3)`` in metres for per-frame controls ``(F, 3)`` (world units), and the
     sampled foot contacts ``(samples, F, 4)`` in {0, 1} (``None`` for a model without them).
 
     ``style`` (style-conditioned runs): a request for :func:`.styles.style_vector` (``elderly``,
-    ``elderly=0.5,youthful=0.5``; None: ``normal``), or a ``(7,)`` vector of weights.
+    ``elderly=0.5,youthful=0.5``; None: ``normal``), or a ``(7,)`` vector of weights; ``style_strength``: how far it
+    is pushed from the even mixture (:func:`.styles.strengthen`; 1: as given).
 
     Autoregressive models: frames ``0 .. tau-1`` are the initial state, ``start_poses`` ``(tau, D)`` (pose vectors in
     the data's units, as in ``start.json``) or the mean pose (None); the model generates the rest.
@@ -58,6 +60,7 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
         g = None
         if m.global_dim:
             vector = style_vector(style) if style is None or isinstance(style, str) else np.asarray(style, np.float32)
+            vector = strengthen(vector, style_strength) if style_strength != 1 else vector
             if vector.shape != (m.global_dim,):
                 raise ValueError(f"style: the run takes {m.global_dim} global conditioning values (one per style of "
                                  f"{list(STYLES)}), got a vector of shape {vector.shape}")
@@ -86,15 +89,17 @@ def start_style(request) -> str:
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
              render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None,
-             foot_locking: bool = True, start: str = "walk") -> dict:
+             foot_locking: bool = True, start: str = "walk", style_strength: float = 1.0) -> dict:
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
     ``bvh_fps`` (default the capture's rate). ``foot_locking``: the renders and BVH files show the foot-locked
     motion (``world_positions_locked`` in ``samples.npz``; the raw samples are ``world_positions``). ``start``:
     ``walk`` (the run's real walking start, ``start.json``; a style-conditioned run's samples start from a walk of
     the request's largest style where the run saved one per style) or ``mean`` (the mean pose); a run saved
-    without a start starts from the mean pose, and the summary says which was used."""
+    without a start starts from the mean pose, and the summary says which was used. ``style_strength``: how far the
+    style request is pushed from the even mixture of the styles (:func:`.styles.strengthen`)."""
     if start not in ("walk", "mean"):
         raise ValueError(f"start must be 'walk' or 'mean', got {start!r}")
+    check_strength(style_strength)
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
     autoregressive = registry.spec(cfg.model_type).autoregressive
@@ -114,7 +119,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     total = num_frames + registry.spec(cfg.model_type).context_frames(cfg.model)
     root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file, cfg.root_sigma_s, cfg.heading_sigma_s)
     poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style,
-                                     None if saved is None else saved["pose_vectors"])
+                                     None if saved is None else saved["pose_vectors"], style_strength)
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
     if contacts is not None:
@@ -131,7 +136,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     files.append(render.render_still(shown[0], parents, root[:, :2], out_dir / "sample.png", footprints=feet))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
                "samples": num_samples, "path": csv_file or path, "temperature": temperature, "start": started,
-               "foot_locking": locking}
+               "foot_locking": locking, **({"style": style or "normal", "style_strength": style_strength} if styled else {})}
     if rig is not None:
         from .bvh_export import export_samples
 
