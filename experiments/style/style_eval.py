@@ -92,9 +92,9 @@ def main(argv=None) -> int:
         print(f"{r['run']} T {r['temperature']} strength {strength_text(r['style_strength'])}: "
               f"mean ratio {r['mean_ratio']:.3f}")
     if len(args.style_strengths) > 1:
-        for (run, t), per_style in out["best_per_style"].items():
+        for key, per_style in out["best_per_style"].items():
             spec = ",".join(f"{k}={v['style_strength']:g}" for k, v in per_style.items())
-            print(f"{run} T {t}: each style's best strength {spec} (mean smaller ratio "
+            print(f"{key}: each style's best strength {spec} (mean smaller ratio "
                   f"{np.mean([v['smaller_ratio'] for v in per_style.values()]):.3f})")
     return 0
 
