@@ -7,7 +7,8 @@ Per run and temperature the rows of ``moglow-jax evaluate --judge`` (``evaluatio
 split's real clips, on samples along those clips' controls, on samples along the straight and circle paths, per
 style, with the motion metrics), plus each row's ``mean_ratio``: the mean over the seven styles of the smaller of
 its two ratios (samples / real, along the controls and along the paths), the figure a temperature is chosen by on
-the validation split.
+the validation split. With several ``--style-strengths`` on a split other than test, also each style's strength
+with the highest smaller ratio (``best_per_style``), to be passed as one per-style strength to the test run.
 """
 
 from __future__ import annotations
@@ -84,14 +85,14 @@ def main(argv=None) -> int:
            "judge": args.judge, "rows": rows, "best": {"run": best["run"], "temperature": best["temperature"],
                                                          "style_strength": best["style_strength"],
                                                          "mean_ratio": best["mean_ratio"]},
-           "best_per_style": best_per_style(rows)}
+           "best_per_style": best_per_style(rows) if args.split != "test" else None}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     print(style_table(rows))
     for r in rows:
         print(f"{r['run']} T {r['temperature']} strength {strength_text(r['style_strength'])}: "
               f"mean ratio {r['mean_ratio']:.3f}")
-    if len(args.style_strengths) > 1:
+    if len(args.style_strengths) > 1 and args.split != "test":  # strengths are chosen on validation, not on test
         for key, per_style in out["best_per_style"].items():
             spec = ",".join(f"{k}={v['style_strength']:g}" for k, v in per_style.items())
             print(f"{key}: each style's best strength {spec} (mean smaller ratio "
