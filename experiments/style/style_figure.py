@@ -27,7 +27,7 @@ from moglow_jax.evaluation.style_judge import StyleJudge
 from moglow_jax.runs import Run, load_params
 from moglow_jax.synthesis import paths as P
 from moglow_jax.synthesis.generate import generate_poses
-from moglow_jax.synthesis.styles import blend
+from moglow_jax.synthesis.styles import blend, style_strengths
 
 
 def main(argv=None) -> int:
@@ -45,7 +45,11 @@ def main(argv=None) -> int:
                     help="side by side, each style from a training walk of its own (as `moglow-jax sample --style`), "
                          "every style from the run's one walk, or from the mean pose; the blend starts from the run's "
                          "one walk (or the mean pose with mean)")
+    ap.add_argument("--style-strength", default="1",
+                    help="side by side: each request's strength, one number or one per style (elderly=6,active=1); "
+                         "the blend is asked plainly")
     args = ap.parse_args(argv)
+    strength = style_strengths(args.style_strength)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,9 +65,9 @@ def main(argv=None) -> int:
     root, controls = P.make_path("straight", args.frames + m.tau, cfg.fps, SPEEDS["walk"], None, cfg.root_sigma_s,
                                  cfg.heading_sigma_s)
 
-    def judged(request, start_poses):
+    def judged(request, start_poses, style_strength=1.0):
         poses, _ = generate_poses(cfg, params, normaliser, controls, args.samples, args.temperature, 0, request,
-                                  start_poses)
+                                  start_poses, style_strength)
         probs = [judge.probabilities(p[m.tau :], controls[m.tau : len(p)])[0] for p in poses]
         return poses, np.mean(probs, axis=0)
 
@@ -73,7 +77,7 @@ def main(argv=None) -> int:
     side = {}
     for ax, style in zip(axes, STYLES):
         poses, probs = judged(style, side_poses if side_poses is None or side_poses.ndim == 2
-                              else side_poses[STYLES.index(style)])
+                              else side_poses[STYLES.index(style)], strength[style])
         side[style] = probs.tolist()
         world = place_poses(poses[0], root[: len(poses[0])])
         times = list(range(m.tau + 10, len(world), int(cfg.fps) // 2))
@@ -82,7 +86,7 @@ def main(argv=None) -> int:
             for j, p in enumerate(parents):
                 if p >= 0:
                     ax.plot([w[j, 2], w[p, 2]], [w[j, 1], w[p, 1]], color=plt.cm.viridis(k / len(times)), lw=1.2)
-        ax.set_ylabel(style, fontsize=9)
+        ax.set_ylabel(style if strength[style] == 1 else f"{style}\n(x{strength[style]:g})", fontsize=9)
         ax.text(1.0, 0.5, f" judged {STYLES[int(np.argmax(probs))]}\n ({probs.max():.2f})", transform=ax.transAxes,
                 fontsize=8, va="center")
         ax.set_aspect("equal")
@@ -107,7 +111,7 @@ def main(argv=None) -> int:
     plt.close(fig)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {"command": " ".join(["python", *sys.argv]), "commit": commit, "run": args.run, "judge": args.judge,
-              "samples": args.samples, "temperature": args.temperature,
+              "samples": args.samples, "temperature": args.temperature, "style_strength": strength,
               "start_side_by_side": side_start, "start_blend": blend_start, "side_by_side_probabilities": side,
               "blend": {"from": a, "to": b, "rows": [{"share_of_b": t, "probabilities": p.tolist()} for t, p in rows]},
               "styles": list(STYLES)}
