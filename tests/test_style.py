@@ -144,6 +144,8 @@ def test_judge_and_the_style_evaluation_of_a_style_conditioned_run(data_dir, tmp
         assert "| elderly |" in (out / "style" / "style.md").read_text()
         assert cli.main(base + ["--judge", str(tmp_path / "nowhere")]) == 2
         assert "is not a style judge" in capsys.readouterr().err
+        assert cli.main(base + ["--judge", str(judge), "--style-strength", "grumpy=2"]) == 2
+        assert "unknown style 'grumpy'" in capsys.readouterr().err
         # A mixture of styles is a sampling request like any other.
         samples = tmp_path / "mix"
         assert cli.main(["sample", "--run", str(run), "--out", str(samples), "--frames", "30", "--render-frames", "0",

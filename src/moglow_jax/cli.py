@@ -124,7 +124,9 @@ def _style_section(args) -> None:
 def cmd_evaluate(args) -> int:
     if args.judge:  # before an evaluation that may take long, not after it
         from .evaluation.style_judge import StyleJudge
+        from .synthesis.styles import style_strengths
 
+        style_strengths(args.style_strength)
         StyleJudge.load(args.judge)
     if args.paths is not None or args.csv_paths:
         from .evaluation.paths import evaluate_paths
