@@ -144,10 +144,10 @@ def test_the_planted_factor_scales_the_planted_spread_only(real):
             fit(bad)
     with pytest.raises(ValueError, match="foot_carry_planted_factor"):
         build_config("demo", ["foot_carry_planted_factor=0"])
-    # The setting is a parsed literal, stored as given: exact on any CPU.
-    assert build_config("demo", ["foot_carry_planted_factor=0.5"]).foot_carry_planted_factor == 0.5
+    # The setting is a parsed literal, stored as given.
+    assert build_config("demo", ["foot_carry_planted_factor=0.5"]).foot_carry_planted_factor == pytest.approx(0.5, rel=1e-15)
     # Without a carry the factor has no effect and takes the value runs saved before it load with.
-    assert build_config("demo", ["foot_carry=false"]).foot_carry_planted_factor == 1.0
+    assert build_config("demo", ["foot_carry=false"]).foot_carry_planted_factor == pytest.approx(1.0, rel=1e-15)
 
 
 QUICK = ["steps=4", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8", "flow_steps=2", "val_every=2",

@@ -49,7 +49,7 @@ def test_a_style_strength_moves_the_request_away_from_the_even_mixture():
     even = np.full(7, 1 / 7)
     for request in ("elderly", "elderly=3,youthful=1"):
         v = style_vector(request)
-        np.testing.assert_allclose(strengthen(v, 1.0), v, atol=1e-7)
+        np.testing.assert_array_equal(strengthen(v, 1.0), v)  # the plain request, unchanged by construction
         for k in (0.5, 2.0, 6.0):
             s = strengthen(v, k)
             np.testing.assert_allclose(s - even, k * (v - even), atol=1e-6)

@@ -94,7 +94,7 @@ def main(argv=None) -> int:
               f"mean ratio {r['mean_ratio']:.3f}")
     if len(args.style_strengths) > 1 and args.split != "test":  # strengths are chosen on validation, not on test
         for key, per_style in out["best_per_style"].items():
-            spec = ",".join(f"{k}={v['style_strength']:g}" for k, v in per_style.items())
+            spec = strength_text({k: v["style_strength"] for k, v in per_style.items()})
             print(f"{key}: each style's best strength {spec} (mean smaller ratio "
                   f"{np.mean([v['smaller_ratio'] for v in per_style.values()]):.3f})")
     return 0

@@ -29,7 +29,7 @@ from ..data.starts import style_starts
 from ..models import registry
 from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
-from ..synthesis.styles import strengthen, style_strengths
+from ..synthesis.styles import strengthen, style_strengths, style_vector
 from .evaluate import _generate, motion_metrics
 from .paths import CONTENT, SPEEDS
 from .style_judge import StyleJudge
@@ -58,7 +58,7 @@ def _styles_rollout(cfg, params, samples: int, temperature: float, seed: int, st
 
     m = cfg.model
     strength = style_strengths(style_strength)
-    vectors = np.stack([strengthen(row, strength[name]) for row, name in zip(np.eye(len(D.STYLES), dtype=np.float32), D.STYLES)])
+    vectors = np.stack([strengthen(style_vector(name), strength[name]) for name in D.STYLES])
     g = jnp.asarray(np.repeat(vectors, samples, axis=0))
     compiled = registry.compiled_rollout(cfg.model_type, m)
 

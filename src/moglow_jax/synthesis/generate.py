@@ -60,7 +60,7 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
         g = None
         if m.global_dim:
             vector = style_vector(style) if style is None or isinstance(style, str) else np.asarray(style, np.float32)
-            vector = strengthen(vector, style_strength) if style_strength != 1 else vector
+            vector = strengthen(vector, style_strength)
             if vector.shape != (m.global_dim,):
                 raise ValueError(f"style: the run takes {m.global_dim} global conditioning values (one per style of "
                                  f"{list(STYLES)}), got a vector of shape {vector.shape}")

@@ -51,9 +51,14 @@ def check_strength(strength) -> float:
 
 
 def strengthen(vector: np.ndarray, strength: float) -> np.ndarray:
-    """``u + strength * (vector - u)``, ``u`` the even mixture (the module's docstring); ``vector`` ``(..., 7)``."""
+    """``u + strength * (vector - u)``, ``u`` the even mixture (the module's docstring); ``vector`` ``(..., 7)``. Strength
+    1 returns ``vector`` itself (as float32), so a plain request is bit for bit what it was without a strength."""
+    k = check_strength(strength)
+    vector = np.asarray(vector, np.float32)
+    if k == 1:
+        return vector
     even = np.float32(1.0 / len(STYLES))
-    return (even + np.float32(check_strength(strength)) * (np.asarray(vector, np.float32) - even)).astype(np.float32)
+    return (even + np.float32(k) * (vector - even)).astype(np.float32)
 
 
 def style_strengths(spec: str | float | dict | None) -> dict[str, float]:
