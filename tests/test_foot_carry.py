@@ -77,6 +77,27 @@ def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x
         np.testing.assert_allclose(log_r[:, others], 0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("contact", ["clipped", "level"])
+def test_a_contact_between_0_and_1_weights_the_pull_as_its_reading_says(real, contact, x64):
+    """With every sampled contact at 0.3 or 0.7 (between the dequantised labels): ``"clipped"`` pulls by
+    ``r ** c``, so 0.7 is most of a pull and 0.3 some; ``"level"`` pulls fully above 0.5 and not at all below."""
+    clips, normaliser, cfg = real
+    cfg = replace(cfg, carry=replace(cfg.carry, weight="current", contact=contact))
+    ratio = np.log(np.asarray(cfg.carry.planted_scale) / np.asarray(cfg.carry.swing_scale))  # (J, 3)
+    f = clips[0].features
+    for level in (0.3, 0.7):
+        raw = f.pose_vectors().copy()
+        raw[:, normaliser.contact] = level
+        x = normaliser.poses(raw)[None]
+        u = normaliser.controls(f.controls)[None]
+        cond = mg.conditioning(cfg, jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64), jnp.zeros((1, 0)))
+        pose = jnp.asarray(x[:, cfg.tau :], jnp.float64)
+        _, log_r = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, pose)
+        got = np.asarray(log_r)[0][:, np.asarray(cfg.carry.index)]  # (frames, J, 3)
+        weight = level if contact == "clipped" else float(level > D.CONTACT_LEVEL)
+        np.testing.assert_allclose(got, np.broadcast_to(weight * ratio, got.shape), rtol=1e-9, atol=1e-12)
+
+
 def test_the_carry_predicts_planted_feet_far_better_than_the_previous_pose(real, x64):
     """On real walks a planted joint moves about 7 cm per frame in the root's frame; the point the carry draws it
     to is within a few millimetres (the median over the three clips' contact frames), and the factor r is small."""
@@ -118,7 +139,7 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).
     legacy = TrainConfig.from_dict({k: v for k, v in build_config("cpu", ["foot_carry=false"]).to_dict().items()
                                     if k not in ("foot_carry", "foot_carry_swing", "foot_carry_weight",
-                                                 "foot_carry_planted_factor")})
+                                                 "foot_carry_planted_factor", "foot_carry_contact")})
     assert legacy.to_dict() == build_config("cpu", ["foot_carry=false"]).to_dict()
     with pytest.raises(ValueError, match="foot_carry_swing"):
         build_config("cpu", ["foot_carry_swing=velocity"])
@@ -126,6 +147,11 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
         build_config("cpu", ["foot_carry_weight=next"])
     with pytest.raises(ValueError, match="foot_carry_weight"):
         replace(cfg.carry, weight="next")
+    with pytest.raises(ValueError, match="foot_carry_contact"):
+        build_config("cpu", ["foot_carry_contact=half"])
+    with pytest.raises(ValueError, match="foot_carry_contact"):
+        replace(cfg.carry, contact="half")
+    assert cfg.carry.contact == "clipped"  # a carry saved before the setting reads its contacts as it was trained
     with pytest.raises(ValueError, match="tau >= 1"):
         mg.MoGlowConfig(pose_dim=67, tau=0, carry=cfg.carry)
 

@@ -60,12 +60,15 @@ VARIANTS = {
 # The same, weighted by the frame's own contact (a triangular map: the contact passes unchanged and weights the joints).
 VARIANTS["foot_carry_current"] = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry,
                                                                                weight="current"))
+# Weighted by either frame's contact, read as set above 0.5 (a step in the contact; still triangular).
+VARIANTS["foot_carry_level"] = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry,
+                                                                             weight="either", contact="level"))
 
 
 # Every conditioner's one-frame passes equal its whole-sequence pass (test_sequence.py); here the model's windows,
 # conditioning and state handling on top of them.
 @pytest.mark.parametrize("name", ["lstm", "gtcn", "lookahead_global", "exp_scale_no_past", "spline_student_t",
-                                  "foot_carry", "foot_carry_current"])
+                                  "foot_carry", "foot_carry_current", "foot_carry_level"])
 def test_scanned_nll_equals_streaming_evaluation(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg)
@@ -79,7 +82,7 @@ def test_scanned_nll_equals_streaming_evaluation(name):
 
 
 @pytest.mark.parametrize("name", ["lstm", "gru", "tcn", "lookahead_global", "spline_student_t", "foot_carry",
-                                  "foot_carry_current"])
+                                  "foot_carry_current", "foot_carry_level"])
 def test_sample_from_latents_then_encode_returns_latents(name):
     cfg = VARIANTS[name]
     params, poses, controls, g = make(cfg, frames=15)
@@ -91,11 +94,12 @@ def test_sample_from_latents_then_encode_returns_latents(name):
     np.testing.assert_allclose(z, latents, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("weight", ["previous", "current", "either"])
-def test_carry_log_det_is_its_jacobian(weight, x64):
+@pytest.mark.parametrize("weight,contact", [("previous", "clipped"), ("current", "clipped"), ("either", "clipped"),
+                                            ("previous", "level"), ("either", "level")])
+def test_carry_log_det_is_its_jacobian(weight, contact, x64):
     """The carry's log-determinant per frame is log |det d(carry_normalise)/dx| (float64, autodiff Jacobian), for
-    contacts inside and outside [0, 1]; generating inverts it."""
-    cfg = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry, weight=weight))
+    contacts inside and outside [0, 1] (and on both sides of the level); generating inverts it."""
+    cfg = replace(VARIANTS["foot_carry"], carry=replace(VARIANTS["foot_carry"].carry, weight=weight, contact=contact))
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
     cond = jax.random.normal(k1, (6, cfg.tau * (cfg.pose_dim + cfg.control_dim) + cfg.control_dim), jnp.float64)
     x = jax.random.normal(k2, (6, cfg.pose_dim), jnp.float64) * 1.5

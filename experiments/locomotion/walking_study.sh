@@ -46,6 +46,7 @@ case "${1:-rows}" in
       [carry_either]="--set foot_carry_weight=either"
       [planted_half]="--set foot_carry_planted_factor=0.5"
       [planted_double]="--set foot_carry_planted_factor=2"
+      [contact_level]="--set foot_carry_contact=level"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do

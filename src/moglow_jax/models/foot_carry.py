@@ -7,8 +7,10 @@ forward, dtheta)``, the same world point seen from root ``t`` is
     q = R(dtheta)^T (p - (lateral, 0, forward)),     R(a)^T (x, z) = (cos a x - sin a z,  sin a x + cos a z),  q_y = p_y
 
 MoGlow with a carry puts a conditional affine map after its flow ``f`` (per carried feature, in normalised units),
-weighted by the joint's own contact, ``w = clip(contact, 0, 1)``, that of the previous frame (``weight="previous"``),
-of the frame itself (``"current"``), or the larger of the two (``"either"``)::
+weighted by the joint's own contact ``w`` (of the previous frame, ``weight="previous"``; of the frame itself,
+``"current"``; or the larger of the two, ``"either"``), read as a number, ``w = clip(contact, 0, 1)``
+(``contact="clipped"``), or as set or not, ``w = 1[contact > 0.5]`` (``contact="level"``: the level every other
+reader of the sampled contacts uses, :data:`moglow_jax.data.dataset.CONTACT_LEVEL`)::
 
     x_t = q + r_t * (f(z_t | cond_t) - q) = (1 - r_t) q + r_t f,      r_t = r ** w,      r = s_planted / s_swing
 
@@ -18,7 +20,10 @@ flow's output, still a position, is drawn toward ``q`` by the factor ``r``: the 
 model), about 0.1. So the flow's usual uncertainty about where a foot is becomes a planted foot's millimetres, and a
 foot lifts only where the flow puts it far from ``q``. The flow always outputs positions, in both cases, so a
 rollout cannot drift away the way a model of the feet's frame-to-frame motion can. Every other feature passes
-unchanged. With the previous contact the map depends only on ``cond_t`` (the previous pose and the current
+unchanged. The contacts the model is trained on are dequantised (0 or 1 plus noise of standard deviation 0.1), so
+the two readings differ little there; they differ where a sample's contact falls between the two (``"clipped"``
+half pulls such a joint, which then creeps; ``"level"`` holds it or lets it swing). With the previous contact the
+map depends only on ``cond_t`` (the previous pose and the current
 control); with the current one it also reads the frame's own contact features, which it passes unchanged, so it is
 triangular (the inverse reads them first). Either way the likelihood stays exact: the normalising direction adds
 ``-sum(log r_t)`` to the flow's log-determinant. The contacts are measured with central differences
@@ -35,6 +40,7 @@ from dataclasses import dataclass, fields
 import jax.numpy as jnp
 import numpy as np
 
+from ..data.dataset import CONTACT_LEVEL
 from ..data.features import CONTACT_JOINTS
 
 #: The joints carried: those with a contact feature, each paired with its own.
@@ -44,17 +50,21 @@ CARRIED_JOINTS = CONTACT_JOINTS
 WEIGHTS = ("previous", "current", "either")
 #: How the swinging spread is measured (:meth:`FootCarry.fit`).
 SWINGS = ("step", "acceleration")
+#: How a contact feature becomes the weight ``w``: clipped to [0, 1], or 1 above the contact level and 0 below.
+CONTACT_READS = ("clipped", "level")
 
 
-def check_settings(swing: str, weight: str, planted_factor: float) -> None:
+def check_settings(swing: str, weight: str, planted_factor: float, contact: str = "clipped") -> None:
     """Names the first of the carry's settings (``foot_carry_swing``, ``foot_carry_weight``,
-    ``foot_carry_planted_factor``) that is not one the carry accepts."""
+    ``foot_carry_planted_factor``, ``foot_carry_contact``) that is not one the carry accepts."""
     if swing not in SWINGS:
         raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
     if weight not in WEIGHTS:
         raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
     if not (np.isfinite(planted_factor) and planted_factor > 0):
         raise ValueError(f"foot_carry_planted_factor must be a positive number, got {planted_factor!r}")
+    if contact not in CONTACT_READS:
+        raise ValueError(f"foot_carry_contact must be one of {', '.join(CONTACT_READS)}, got {contact!r}")
 
 
 def carried_position(xp, p, control):
@@ -74,7 +84,8 @@ class FootCarry:
     and ``std`` the normaliser's statistics of its coordinates, ``contact_mean`` and ``contact_std`` those of its
     contact, ``planted_scale`` and ``swing_scale`` (``s_planted``, ``s_swing``: normalised units, per coordinate);
     ``control_mean``, ``control_std``: of ``(lateral, forward, dtheta)``; ``weight``: whose contact weights the
-    map (:data:`WEIGHTS`).
+    map (:data:`WEIGHTS`); ``contact``: how a contact becomes the weight (:data:`CONTACT_READS`; runs saved before
+    the setting were trained with ``"clipped"``).
     """
 
     index: tuple[tuple[int, int, int], ...]
@@ -88,13 +99,16 @@ class FootCarry:
     control_mean: tuple[float, float, float]
     control_std: tuple[float, float, float]
     weight: str = "previous"
+    contact: str = "clipped"
 
     def __post_init__(self):
         if self.weight not in WEIGHTS:
             raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {self.weight!r}")
+        if self.contact not in CONTACT_READS:
+            raise ValueError(f"foot_carry_contact must be one of {', '.join(CONTACT_READS)}, got {self.contact!r}")
         # From JSON lists become tuples, so the configuration stays hashable.
         for f in fields(self):
-            if f.name == "weight":
+            if f.name in ("weight", "contact"):
                 continue
             cast = int if f.name.endswith("index") else float
             value = np.asarray(getattr(self, f.name), dtype=np.float64)
@@ -113,7 +127,7 @@ class FootCarry:
 
     @classmethod
     def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous",
-            planted_factor: float = 1.0) -> FootCarry:
+            planted_factor: float = 1.0, contact: str = "clipped") -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
@@ -121,9 +135,10 @@ class FootCarry:
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
         contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
         (``"either"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the measured spread (below 1:
-        a harder pull; the likelihood is exact for any positive factor). A skeleton without the carried joints or
+        a harder pull; the likelihood is exact for any positive factor). ``contact``: how the map reads a contact
+        (:data:`CONTACT_READS`). A skeleton without the carried joints or
         contacts, or with their features dropped as constant, is an error naming what is missing."""
-        check_settings(swing, weight, planted_factor)
+        check_settings(swing, weight, planted_factor, contact)
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -131,8 +146,8 @@ class FootCarry:
                              f"pose; missing joints: {missing or 'none'}, contacts: {normaliser.num_contacts} "
                              f"(set foot_contacts=true, or foot_carry=false)")
         full = np.array([[3 * joints.index(n) + a for a in range(3)] for n in CARRIED_JOINTS])
-        contact = np.flatnonzero(normaliser.contact)  # in CONTACT_JOINTS order
-        if not normaliser.modelled[np.concatenate([full.ravel(), contact])].all():
+        contact_cols = np.flatnonzero(normaliser.contact)  # in CONTACT_JOINTS order
+        if not normaliser.modelled[np.concatenate([full.ravel(), contact_cols])].all():
             raise ValueError("foot_carry: the carried joints' features are constant in the training data and dropped "
                              "(constant_features=drop); use constant_features=jitter")
         model_index = np.cumsum(normaliser.modelled) - 1  # full feature index -> the model's index
@@ -154,9 +169,9 @@ class FootCarry:
             spreads.append(np.sqrt(np.nanmean(d**2, axis=0)))  # (J, 3), about zero
         std = normaliser.pose_std[full]
         planted_scale = np.maximum(planted_factor * spreads[0] / std, 1e-3)
-        return cls(model_index[full], model_index[contact], normaliser.pose_mean[full], std,
-                   normaliser.pose_mean[contact], normaliser.pose_std[contact], planted_scale,
-                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight)
+        return cls(model_index[full], model_index[contact_cols], normaliser.pose_mean[full], std,
+                   normaliser.pose_mean[contact_cols], normaliser.pose_std[contact_cols], planted_scale,
+                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight, contact)
 
     def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None):
         """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, such that ``x_t = mu + exp(log_sigma) * f``
@@ -174,8 +189,10 @@ class FootCarry:
         p = prev[..., index] * const(self.std) + const(self.mean)  # (..., J, 3) metres
         if self.weight != "previous" and pose is None:
             raise ValueError(f"FootCarry.affine: weight={self.weight!r} reads the frame's own contacts; pass pose")
-        contact = lambda v: jnp.clip(v[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean),
-                                     0.0, 1.0)
+        def contact(v):
+            c = v[..., list(self.contact_index)] * const(self.contact_std) + const(self.contact_mean)
+            return jnp.clip(c, 0.0, 1.0) if self.contact == "clipped" else (c > CONTACT_LEVEL).astype(dtype)
+
         if self.weight == "previous":
             w = contact(prev)
         elif self.weight == "current":

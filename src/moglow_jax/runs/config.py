@@ -66,6 +66,11 @@ class TrainConfig:
     #: below 1 a planted joint is drawn harder toward where it stood (the likelihood stays exact for any positive
     #: factor; only what the flow finds easy to express changes). Measured in experiments/locomotion/README.md.
     foot_carry_planted_factor: float = 1.0
+    #: How the carry reads a contact as its weight (models.foot_carry.CONTACT_READS): the number clipped to [0, 1]
+    #: ("clipped"; runs saved before the setting) or set above the contact level 0.5 ("level": a sampled contact
+    #: between 0 and 1 holds the joint or lets it swing, never half pulls it). Measured in
+    #: experiments/locomotion/README.md.
+    foot_carry_contact: str = "clipped"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -255,7 +260,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
     for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous"),
-                         ("foot_carry_planted_factor", 1.0)):
+                         ("foot_carry_planted_factor", 1.0), ("foot_carry_contact", "clipped")):
         if not cfg.foot_carry and key not in dict(pairs):
             cfg = replace(cfg, **{key: default})  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
@@ -265,7 +270,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         from ..data.dataset import STYLES
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
-    check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor)
+    check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor,
+                        cfg.foot_carry_contact)
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
