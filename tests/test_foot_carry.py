@@ -134,6 +134,8 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     assert build_config("cpu").foot_carry_swing == "acceleration" and build_config("demo").foot_carry_swing == "step"
     assert build_config("demo").foot_carry_weight == "either" and build_config("cpu").foot_carry_weight == "either"
     assert build_config("demo", ["foot_carry=false"]).foot_carry_weight == "previous"  # as saved before the setting
+    assert build_config("demo").foot_carry_contact == "level" and build_config("cpu").foot_carry_contact == "level"
+    assert build_config("demo", ["foot_carry=false"]).foot_carry_contact == "clipped"
     assert not build_config("cpu", model_type="lstm_gauss").foot_carry
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry
     # Without a carry the run's configuration is the one saved before the carry existed (so those runs resume).

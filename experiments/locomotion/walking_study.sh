@@ -3,7 +3,8 @@
 #
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe with the carry weighted by the previous contact, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
-#   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe as it is now (foot_carry_weight=either), to STEPS (default 4,500)
+#   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe with the contact read clipped (before `level`), to STEPS (default 4,500)
+#   experiments/locomotion/walking_study.sh main-level    # the `cpu` recipe as it is now (the contact read against its level), to STEPS (default 4,500)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -28,7 +29,8 @@ train() {  # preset, name, then --set arguments
 case "${1:-rows}" in
   main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" --set foot_carry_weight=previous ;;
   main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
-  main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either ;;
+  main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=clipped ;;
+  main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -55,5 +57,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|main-either|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|main-level|rows" >&2; exit 2 ;;
 esac

@@ -68,8 +68,8 @@ class TrainConfig:
     foot_carry_planted_factor: float = 1.0
     #: How the carry reads a contact as its weight (models.foot_carry.CONTACT_READS): the number clipped to [0, 1]
     #: ("clipped"; runs saved before the setting) or set above the contact level 0.5 ("level": a sampled contact
-    #: between 0 and 1 holds the joint or lets it swing, never half pulls it). Measured in
-    #: experiments/locomotion/README.md.
+    #: between 0 and 1 holds the joint or lets it swing, never half pulls it; the ``demo`` and ``cpu`` presets).
+    #: Measured in experiments/locomotion/README.md.
     foot_carry_contact: str = "clipped"
     mirror: bool = True
     reverse: bool = True
@@ -150,10 +150,11 @@ TRAIN_PRESETS = {
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
     # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
     "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True,
-                foot_carry_swing="acceleration", foot_carry_weight="either"),
+                foot_carry_swing="acceleration", foot_carry_weight="either", foot_carry_contact="level"),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
-                 checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True, foot_carry_weight="either"),
+                 checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True, foot_carry_weight="either",
+                 foot_carry_contact="level"),
     # Seconds: the tests.
     "tiny": dict(steps=300, batch_size=16, window_frames=30, peak_lr=2e-3, warmup=50, floor_lr=1e-4,
                  checkpoint_every=100, val_every=100, val_windows=64, max_clips=120),
