@@ -54,17 +54,19 @@ SWINGS = ("step", "acceleration")
 CONTACT_READS = ("clipped", "level")
 
 
+def _check_choice(setting: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{setting} must be one of {', '.join(allowed)}, got {value!r}")
+
+
 def check_settings(swing: str, weight: str, planted_factor: float, contact: str = "clipped") -> None:
     """Names the first of the carry's settings (``foot_carry_swing``, ``foot_carry_weight``,
     ``foot_carry_planted_factor``, ``foot_carry_contact``) that is not one the carry accepts."""
-    if swing not in SWINGS:
-        raise ValueError(f"foot_carry_swing must be one of {', '.join(SWINGS)}, got {swing!r}")
-    if weight not in WEIGHTS:
-        raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {weight!r}")
+    _check_choice("foot_carry_swing", swing, SWINGS)
+    _check_choice("foot_carry_weight", weight, WEIGHTS)
     if not (np.isfinite(planted_factor) and planted_factor > 0):
         raise ValueError(f"foot_carry_planted_factor must be a positive number, got {planted_factor!r}")
-    if contact not in CONTACT_READS:
-        raise ValueError(f"foot_carry_contact must be one of {', '.join(CONTACT_READS)}, got {contact!r}")
+    _check_choice("foot_carry_contact", contact, CONTACT_READS)
 
 
 def carried_position(xp, p, control):
@@ -102,10 +104,8 @@ class FootCarry:
     contact: str = "clipped"
 
     def __post_init__(self):
-        if self.weight not in WEIGHTS:
-            raise ValueError(f"foot_carry_weight must be one of {', '.join(WEIGHTS)}, got {self.weight!r}")
-        if self.contact not in CONTACT_READS:
-            raise ValueError(f"foot_carry_contact must be one of {', '.join(CONTACT_READS)}, got {self.contact!r}")
+        _check_choice("foot_carry_weight", self.weight, WEIGHTS)
+        _check_choice("foot_carry_contact", self.contact, CONTACT_READS)
         # From JSON lists become tuples, so the configuration stays hashable.
         for f in fields(self):
             if f.name in ("weight", "contact"):
