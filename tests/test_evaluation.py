@@ -9,6 +9,7 @@ import pytest
 
 from moglow_jax import cli
 from moglow_jax.evaluation import metrics as M
+from moglow_jax.evaluation.paths import start_clips
 
 
 def test_foot_skating_detects_sliding_contacts():
@@ -149,9 +150,21 @@ def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsy
     for row in paths["rows"]:
         assert row["frames"] == 40 and row["rollout_frames"] == 60 and 0.0 <= row["stance_fraction"] <= 1.0
         assert row["rollout_nonfinite_frames"] + row["rollout_frames_outside_5cm"] <= 60
+        assert len(set(row["start_clips"])) == 2  # two samples, two different real clips to start from
     # The report gives the share of rollout frames outside as a percentage of the JSON's fraction.
     md_rows = [line for line in (tmp_path / "paths" / "paths.md").read_text().splitlines() if line.startswith("| moglow |")]
     assert len(md_rows) == 4
     for line, row in zip(md_rows, paths["rows"]):
         assert f"| {100 * row['rollout_fraction_outside_5cm']:.2f}% |" in line
     assert cli.main(["evaluate", "--runs", runs[1], "--paths", "spiral", "--out", str(tmp_path / "p2")]) == 2
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 5, 8])
+def test_path_starts_are_spread_over_the_split(count):
+    """A split's clips are sorted by content and style: the starts must not all be its first clips (one style)."""
+    pool = [f"clip_{i:02d}" for i in range(40)]
+    chosen = start_clips(pool, count)
+    assert len(chosen) == count and len(set(chosen)) == count
+    positions = [pool.index(c) for c in chosen]
+    assert positions[0] == 0 and (count == 1 or positions[-1] >= len(pool) * (count - 1) // count)
+    assert sorted(start_clips(pool[:3], 6)) == sorted(pool[:3] * 2)  # more samples than clips: each clip as often as the others

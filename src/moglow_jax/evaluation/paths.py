@@ -3,8 +3,9 @@ the motion as the split evaluation does, next to real clips of the same content,
 
 For each run, path and speed the autoregressive models sample ``samples`` characters along the path's controls
 (:func:`moglow_jax.synthesis.paths.make_path`, smoothed as the run's data were), starting from the mean pose
-(``start="mean"``) or from the first ``tau`` frames of a real clip of the same content (``start="real"``), and
-the frames after ``tau`` are scored: skating, contact speed, stance fraction, jerk, diversity, the Fréchet
+(``start="mean"``) or from the first ``tau`` frames of real clips of the same content spread over the split
+(``start="real"``, :func:`start_clips`), and the frames after ``tau`` are scored: skating, contact speed, stance
+fraction, jerk, diversity, the Fréchet
 kinetic distance against the real clips of that content (both cut into :data:`PIECE_FRAMES`-frame pieces), and
 the same after foot locking. The real rows are the split's clips of that content (``walk``: walks and turns;
 ``run``: runs). Long rollouts: one ``rollout_frames``-frame sample per path and speed, counted for non-finite
@@ -67,13 +68,21 @@ def _rollout(cfg, params, normaliser, controls: np.ndarray, x0: np.ndarray, temp
     return normaliser.joints_and_contacts(np.asarray(z, np.float64))
 
 
-def _starts(cfg, normaliser, clips, content: str, count: int, start: str) -> np.ndarray:
+def start_clips(pool: list, count: int) -> list:
+    """``count`` clips of ``pool`` spread evenly over it (``pool[i * len(pool) // count]``; each clip once while
+    ``count <= len(pool)``). A split's files are sorted by content and style, so the starts mix the styles instead
+    of taking the first clips, which are all of one style and would set the samples' style through their history."""
+    return [pool[i * len(pool) // count] for i in range(count)]
+
+
+def _starts(cfg, normaliser, clips, content: str, count: int, start: str) -> tuple[np.ndarray, list[str]]:
+    """Start poses ``(count, tau, D)`` (normalised) and the names of the clips they come from."""
     m = cfg.model
     if start == "mean":
-        return np.zeros((count, m.tau, m.pose_dim), np.float32)
-    pool = [c for c in clips if c.content in CONTENT[content] and c.features.num_frames >= m.tau]
-    return np.stack([normaliser.poses(pool[i % len(pool)].features.pose_vectors()[: m.tau]) for i in range(count)]
-                    ).astype(np.float32)
+        return np.zeros((count, m.tau, m.pose_dim), np.float32), []
+    pool = start_clips([c for c in clips if c.content in CONTENT[content] and c.features.num_frames >= m.tau], count)
+    x0 = np.stack([normaliser.poses(c.features.pose_vectors()[: m.tau]) for c in pool]).astype(np.float32)
+    return x0, [c.name for c in pool]
 
 
 def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), speeds=None, frames: int = 400,
@@ -112,7 +121,7 @@ def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), sp
                                       "_features": _pieces(real, cfg.fps)}
         lo, hi = pose_range(cfg, data_dir) if rollout_frames else (None, None)
         for content, speed in speeds.items():
-            x0 = _starts(cfg, normaliser, clips, content, samples, start)
+            x0, starts_from = _starts(cfg, normaliser, clips, content, samples, start)
             for route, csv_file in routes:
                 total = frames + m.tau + m.lookahead
                 root, controls = P.make_path(route, total, cfg.fps, speed, csv_file, cfg.root_sigma_s, cfg.heading_sigma_s)
@@ -121,7 +130,7 @@ def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), sp
                 worlds = np.stack([place_poses(p, root[m.tau : m.tau + len(p)]) for p in poses])
                 finite = np.isfinite(worlds).all(axis=(1, 2, 3))
                 row = {"run": Path(run).name, "path": route, "content": content, "speed_ms": speed, "start": start,
-                       "temperature": temperature, "frames": int(worlds.shape[1]), "samples": samples,
+                       "start_clips": starts_from, "temperature": temperature, "frames": int(worlds.shape[1]), "samples": samples,
                        "nonfinite_samples": int((~finite).sum())}
                 good = list(worlds[finite])
                 if good:
