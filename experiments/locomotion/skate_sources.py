@@ -6,7 +6,8 @@
 A toe frame pair is low when the toe is below the skating metric's contact height in both frames, and skates when
 it moves faster than the skating speed horizontally (``moglow_jax.evaluation.metrics``). Prints JSON: per class of
 the toe's own sampled contact ``(previous, current)`` (1 in contact), the low pairs, their share of the skating and
-how often they skate, and the toe's speed quantiles in the pairs held in both frames and in the rest.
+how often they skate, and the toe's speed quantiles in the pairs held in both frames and in the rest; and the same
+split by what the path's root does (standing, changing speed, walking at a steady speed).
 """
 
 from __future__ import annotations
@@ -54,14 +55,48 @@ def skate_sources(world: np.ndarray, contacts: np.ndarray, joints: list[str], fp
     return out
 
 
+#: Root speed (m/s) below which the character stands, and root acceleration (m/s^2) above which it is changing speed.
+STANDING_MS, CHANGING_MS2 = 0.1, 0.3
+
+
+def root_phases(root: np.ndarray, fps: float) -> np.ndarray:
+    """Per frame pair of a root path ``(F, 3)``: ``standing``, ``changing speed`` or ``walking`` (at a steady speed)."""
+    speed = np.linalg.norm(np.diff(root[:, :2], axis=0), axis=1) * fps
+    accel = np.abs(np.diff(np.concatenate([speed[:1], speed]))) * fps
+    return np.where(speed < STANDING_MS, "standing", np.where(accel > CHANGING_MS2, "changing speed", "walking"))
+
+
+def skating_by_phase(world: np.ndarray, contacts: np.ndarray, joints: list[str], fps: float, root: np.ndarray,
+                     skip: int = 10) -> dict:
+    """The low toe pairs and how often they skate, split by :func:`root_phases` of the path (all samples share it);
+    ``held_skate_fraction``: the same for the pairs whose sampled contact is set in both frames."""
+    phases = root_phases(root[skip:], fps)
+    out = {}
+    for phase in ("standing", "changing speed", "walking"):
+        low = skating = held = held_skating = 0
+        for s in range(len(world)):
+            for name, column in TOES:
+                p = world[s, skip:, joints.index(name)]
+                v = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1) * fps
+                pick = (p[1:, 1] < CONTACT_HEIGHT_M) & (p[:-1, 1] < CONTACT_HEIGHT_M) & (phases == phase)
+                both = pick & (contacts[s, skip + 1 :, column] > 0.5) & (contacts[s, skip:-1, column] > 0.5)
+                low, skating = low + int(pick.sum()), skating + int((pick & (v > SKATE_SPEED_MS)).sum())
+                held, held_skating = held + int(both.sum()), held_skating + int((both & (v > SKATE_SPEED_MS)).sum())
+        out[phase] = {"frames": int((phases == phase).sum()), "low_pairs": low, "skate_fraction": skating / max(low, 1),
+                      "skating_pairs": skating, "held_skate_fraction": held_skating / max(held, 1)}
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("npz")
     ap.add_argument("--skip-frames", type=int, default=10, help="leading frames to leave out (the given start)")
     args = ap.parse_args(argv)
     z = np.load(args.npz)
-    print(json.dumps(skate_sources(z["world_positions"], z["contacts"], [str(j) for j in z["joints"]], float(z["fps"]),
-                                   args.skip_frames), indent=1))
+    joints, fps = [str(j) for j in z["joints"]], float(z["fps"])
+    out = skate_sources(z["world_positions"], z["contacts"], joints, fps, args.skip_frames)
+    out["by_root_phase"] = skating_by_phase(z["world_positions"], z["contacts"], joints, fps, z["root"], args.skip_frames)
+    print(json.dumps(out, indent=1))
     return 0
 
 
