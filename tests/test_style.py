@@ -197,6 +197,7 @@ def test_a_poses_only_judge_ignores_the_control_and_a_full_judge_reads_it(contro
 
     w = _windows(frame_features(poses, controls_a, controls).astype(np.float32), 8, 2, cfg.control_columns)
     assert len(w) == 7
+    np.testing.assert_allclose(judge.windows(poses, controls_a), w, rtol=1e-6, atol=1e-7)  # what the judge reads
     each = [jax.nn.softmax(JudgeNet(cfg.hidden).apply(params, w[i : i + 1])[0], -1)[0] for i in range(len(w))]
     np.testing.assert_allclose(a, np.mean(each, axis=0), rtol=1e-5, atol=1e-7)
     if controls:

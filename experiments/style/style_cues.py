@@ -31,7 +31,7 @@ import numpy as np
 
 from moglow_jax.data import dataset as D
 from moglow_jax.evaluation.evaluate import _generate
-from moglow_jax.evaluation.style_judge import JudgeNet, StyleJudge, _windows
+from moglow_jax.evaluation.style_judge import JudgeNet, StyleJudge
 from moglow_jax.runs.run_dir import load_params
 from moglow_jax.synthesis.styles import style_strengths
 
@@ -53,9 +53,8 @@ def group_columns(joints: list[str]) -> dict[str, np.ndarray]:
 
 
 def clip_windows(judge: StyleJudge, poses: np.ndarray) -> np.ndarray:
-    """A clip's judge windows ``(N, window, 3J)``: normalised, each about its own mean."""
-    x = judge._normalised(poses, np.zeros((len(poses), 3)))
-    return _windows(x, judge.cfg.window, max(1, judge.cfg.window // 4), judge.cfg.control_columns)
+    """A clip's judge windows ``(N, window, 3J)`` (a judge of the poses alone reads no control)."""
+    return judge.windows(poses, np.zeros((len(poses), 3)))
 
 
 def attribution(judge: StyleJudge, windows: np.ndarray, style: int) -> np.ndarray:
@@ -71,8 +70,8 @@ def attribution(judge: StyleJudge, windows: np.ndarray, style: int) -> np.ndarra
 
 
 def accuracy(judge: StyleJudge, windows: np.ndarray, style: int) -> float:
-    logits, _ = judge._logits(judge.params, jnp.asarray(windows, jnp.float32))
-    return float(np.mean(np.argmax(np.asarray(logits), axis=-1) == style))
+    logits, _ = judge.window_logits(windows)
+    return float(np.mean(np.argmax(logits, axis=-1) == style))
 
 
 def main(argv=None) -> int:

@@ -134,15 +134,25 @@ class StyleJudge:
                              f"got poses of {np.asarray(poses).shape[1]} joints")
         return ((x - self.mean) / self.std).astype(np.float32)
 
+    def windows(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The windows the judge reads from one clip, ``(N, window, features)``: normalised, each joint coordinate
+        about its mean over the window, stride ``window // 4``."""
+        return _windows(self._normalised(poses, controls), self.cfg.window, max(1, self.cfg.window // 4),
+                        self.cfg.control_columns)
+
+    def window_logits(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Style logits ``(N, 7)`` and content logits ``(N, 3)`` of :meth:`windows`."""
+        # Padded to a power of two (each window is judged on its own, so padding changes no logit): clips of many
+        # lengths share a few compiled programs instead of one each.
+        w = np.asarray(windows, np.float32)
+        padded = np.zeros((max(8, 1 << (len(w) - 1).bit_length()), *w.shape[1:]), np.float32)
+        padded[: len(w)] = w
+        style, content = self._logits(self.params, padded)
+        return np.asarray(style)[: len(w)], np.asarray(content)[: len(w)]
+
     def probabilities(self, poses: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One clip's ``(style probabilities (7,), content probabilities (3,))``: the mean over its windows."""
-        w = _windows(self._normalised(poses, controls), self.cfg.window, max(1, self.cfg.window // 4),
-                     self.cfg.control_columns)
-        # The windows padded to a power of two (each window is judged on its own, so padding changes no logit):
-        # clips of many lengths share a few compiled programs instead of one each.
-        padded = np.zeros((max(8, 1 << (len(w) - 1).bit_length()), *w.shape[1:]), w.dtype)
-        padded[: len(w)] = w
-        style, content = (_softmax(np.asarray(a)[: len(w)]) for a in self._logits(self.params, padded))
+        style, content = (_softmax(a) for a in self.window_logits(self.windows(poses, controls)))
         return style.mean(0), content.mean(0)
 
     def judge_clips(self, clips: list[tuple[np.ndarray, np.ndarray, str]]) -> dict:
