@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     rows = []
     for speed in args.speeds:
         content = "run" if speed >= SPEEDS["run"] else "walk"
-        x0 = _starts(cfg, normaliser, clips, content, 1, "real")
+        x0, _ = _starts(cfg, normaliser, clips, content, 1, "real")  # one start: the first clip, as before
         for route in args.paths:
             for radius in args.radii:
                 for t in args.temperatures:
