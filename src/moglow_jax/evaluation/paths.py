@@ -5,11 +5,11 @@ For each run, path and speed the autoregressive models sample ``samples`` charac
 (:func:`moglow_jax.synthesis.paths.make_path`, smoothed as the run's data were), starting from the mean pose
 (``start="mean"``) or from the first ``tau`` frames of real clips of the same content spread over the split
 (``start="real"``, :func:`start_clips`), and the frames after ``tau`` are scored: skating, contact speed, stance
-fraction, jerk, diversity, the Fréchet
-kinetic distance against the real clips of that content (both cut into :data:`PIECE_FRAMES`-frame pieces), and
-the same after foot locking. The real rows are the split's clips of that content (``walk``: walks and turns;
-``run``: runs). Long rollouts: one ``rollout_frames``-frame sample per path and speed, counted for non-finite
-frames and frames more than 5 cm outside the training data's range of local joint positions.
+fraction, jerk, diversity, the Fréchet kinetic distance against the real clips of that content (both cut into
+:data:`PIECE_FRAMES`-frame pieces), and the same after foot locking. The real rows are the split's clips of that
+content (``walk``: walks and turns; ``run``: runs). Long rollouts: one ``rollout_frames``-frame sample per path and
+speed, counted for non-finite frames and frames more than 5 cm outside the training data's range of local joint
+positions.
 """
 
 from __future__ import annotations
