@@ -4,7 +4,7 @@
     python experiments/locomotion/jerk_sources.py DIR/samples.npz [DIR2/samples.npz ...] --split val \
         --out experiments/locomotion/results/jerk_sources_....json
 
-Jerk as the evaluation measures it (``moglow_jax.evaluation.metrics.jerk``: the mean magnitude of the third finite
+Jerk as the evaluation measures it (``moglow_jax.evaluation.metrics.jerk_magnitudes``: the mean magnitude of the third finite
 difference of world positions, m/s^3), of the raw samples (``world_positions``, the given start frames left out),
 next to the split's real walks (contents ``walk`` and ``walk-turn-*``, placed on their own root paths):
 
@@ -24,33 +24,23 @@ import numpy as np
 
 from moglow_jax.data import dataset as D
 from moglow_jax.data.features import CONTACT_JOINTS, place_poses
+from moglow_jax.evaluation import metrics as M
 from moglow_jax.evaluation.paths import CONTENT
 
-GROUPS = {
-    "legs": ("UpperLeg", "LowerLeg", "Foot", "Toes"),
-    "trunk": ("Hips", "Spine", "Chest", "Neck", "Head"),
-    "arms": ("Shoulder", "UpperArm", "LowerArm", "Hand"),
-}
 TOES = ("Toes_L", "Toes_R")
-
-
-def jerk_per_frame(world: np.ndarray, fps: float) -> np.ndarray:
-    """``(F - 3, J)``: each joint's jerk magnitude (m/s^3) at each third difference."""
-    return np.linalg.norm(np.diff(world, n=3, axis=0) * fps**3, axis=-1)
 
 
 def sources(worlds: list[np.ndarray], contacts: list[np.ndarray], joints: list[str], fps: float) -> dict:
     """``worlds``: ``(F, J, 3)`` each; ``contacts``: ``(F, 4)`` each in :data:`CONTACT_JOINTS` order."""
-    per_joint = np.concatenate([jerk_per_frame(w, fps) for w in worlds])
+    per_clip = [M.jerk_magnitudes(w, fps) for w in worlds]
+    per_joint = np.concatenate(per_clip)
     body = float(per_joint.mean())
     out = {"frames": int(len(per_joint)), "jerk_ms3": body, "groups": {}, "toes": {}}
-    for group, prefixes in GROUPS.items():
-        cols = [j for j, n in enumerate(joints) if n.startswith(prefixes)]
+    for group, cols in M.joint_group_indices(joints).items():
         g = float(per_joint[:, cols].mean())
         out["groups"][group] = {"jerk_ms3": g, "share": g * len(cols) / (body * len(joints))}
     phases = {"planted": [], "swing": [], "changing": []}
-    for w, c in zip(worlds, contacts):
-        j = jerk_per_frame(w, fps)
+    for j, c in zip(per_clip, contacts):
         for toe in TOES:
             held = c[:, CONTACT_JOINTS.index(toe)] > 0.5
             window = np.stack([held[i : len(held) - 3 + i] for i in range(4)])  # the four frames of each triple
@@ -58,10 +48,11 @@ def sources(worlds: list[np.ndarray], contacts: list[np.ndarray], joints: list[s
             phases["planted"].append(column[window.all(0)])
             phases["swing"].append(column[~window.any(0)])
             phases["changing"].append(column[window.any(0) & ~window.all(0)])
-    total = sum(float(np.concatenate(v).sum()) for v in phases.values())
+    phases = {k: np.concatenate(v) for k, v in phases.items()}
+    frames = sum(len(v) for v in phases.values())
+    total = sum(float(v.sum()) for v in phases.values())
     for phase, v in phases.items():
-        v = np.concatenate(v)
-        out["toes"][phase] = {"share_of_frames": len(v) / max(sum(len(np.concatenate(x)) for x in phases.values()), 1),
+        out["toes"][phase] = {"share_of_frames": len(v) / max(frames, 1),
                               "jerk_ms3": float(v.mean()) if len(v) else float("nan"),
                               "share_of_jerk": float(v.sum()) / max(total, 1e-12)}
     return out

@@ -23,7 +23,7 @@ import numpy as np
 from moglow_jax.data import dataset as D
 from moglow_jax.data.features import place_poses
 from moglow_jax.evaluation import metrics as M
-from moglow_jax.evaluation.evaluate import _generate
+from moglow_jax.evaluation.evaluate import MIN_SCORED_FRAMES, _generate
 from moglow_jax.runs.run_dir import load_params
 
 
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
         cfg, params, normaliser = load_params(run)
         tau = cfg.model.tau
         clips = [c for c in D.load_split(a.split, a.data, cfg.features, max_clips=a.clips)
-                 if c.features.num_frames >= tau + 16]
+                 if c.features.num_frames >= tau + MIN_SCORED_FRAMES]
         joints = list(clips[0].features.skeleton.pose_joints)
         real = np.stack([M.kinetic_features(place_poses(c.features.poses[tau:], c.features.root[tau:]), cfg.fps)
                          for c in clips])

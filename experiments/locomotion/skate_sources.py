@@ -71,20 +71,21 @@ def skating_by_phase(world: np.ndarray, contacts: np.ndarray, joints: list[str],
     """The low toe pairs and how often they skate, split by :func:`root_phases` of the path (all samples share it);
     ``held_skate_fraction``: the same for the pairs whose sampled contact is set in both frames."""
     phases = root_phases(root[skip:], fps)
-    out = {}
-    for phase in ("standing", "changing speed", "walking"):
-        low = skating = held = held_skating = 0
-        for s in range(len(world)):
-            for name, column in TOES:
-                p = world[s, skip:, joints.index(name)]
-                v = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1) * fps
-                pick = (p[1:, 1] < CONTACT_HEIGHT_M) & (p[:-1, 1] < CONTACT_HEIGHT_M) & (phases == phase)
-                both = pick & (contacts[s, skip + 1 :, column] > 0.5) & (contacts[s, skip:-1, column] > 0.5)
-                low, skating = low + int(pick.sum()), skating + int((pick & (v > SKATE_SPEED_MS)).sum())
-                held, held_skating = held + int(both.sum()), held_skating + int((both & (v > SKATE_SPEED_MS)).sum())
-        out[phase] = {"frames": int((phases == phase).sum()), "low_pairs": low, "skate_fraction": skating / max(low, 1),
-                      "skating_pairs": skating, "held_skate_fraction": held_skating / max(held, 1)}
-    return out
+    names = ("standing", "changing speed", "walking")
+    counts = {phase: dict.fromkeys(("low", "skating", "held", "held_skating"), 0) for phase in names}
+    for s in range(len(world)):
+        for name, column in TOES:
+            p = world[s, skip:, joints.index(name)]
+            fast = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1) * fps > SKATE_SPEED_MS
+            low = (p[1:, 1] < CONTACT_HEIGHT_M) & (p[:-1, 1] < CONTACT_HEIGHT_M)
+            held = low & (contacts[s, skip + 1 :, column] > 0.5) & (contacts[s, skip:-1, column] > 0.5)
+            for phase in names:
+                here = phases == phase
+                for key, pick in (("low", low), ("skating", low & fast), ("held", held), ("held_skating", held & fast)):
+                    counts[phase][key] += int((pick & here).sum())
+    return {phase: {"frames": int((phases == phase).sum()), "low_pairs": c["low"],
+                    "skate_fraction": c["skating"] / max(c["low"], 1), "skating_pairs": c["skating"],
+                    "held_skate_fraction": c["held_skating"] / max(c["held"], 1)} for phase, c in counts.items()}
 
 
 def main(argv=None) -> int:

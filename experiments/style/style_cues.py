@@ -30,26 +30,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from moglow_jax.data import dataset as D
+from moglow_jax.evaluation import metrics as M
 from moglow_jax.evaluation.evaluate import _generate
 from moglow_jax.evaluation.style_judge import JudgeNet, StyleJudge
 from moglow_jax.runs.run_dir import load_params
 from moglow_jax.synthesis.styles import style_strengths
 
-#: Joint groups by name prefix: what a reader would call the legs, the trunk and the arms.
-GROUPS = {
-    "legs": ("UpperLeg", "LowerLeg", "Foot", "Toes"),
-    "trunk": ("Hips", "Spine", "Chest", "Neck", "Head"),
-    "arms": ("Shoulder", "UpperArm", "LowerArm", "Hand"),
-}
-
 
 def group_columns(joints: list[str]) -> dict[str, np.ndarray]:
-    """Each group's feature columns (3 per joint, in the judge's ``(F, 3J)`` layout)."""
-    out = {}
-    for name, prefixes in GROUPS.items():
-        idx = [j for j, n in enumerate(joints) if n.startswith(prefixes)]
-        out[name] = np.array([3 * j + a for j in idx for a in range(3)])
-    return out
+    """Each joint group's feature columns (3 per joint, in the judge's ``(F, 3J)`` layout)."""
+    return {name: np.array([3 * j + a for j in idx for a in range(3)])
+            for name, idx in M.joint_group_indices(joints).items()}
 
 
 def clip_windows(judge: StyleJudge, poses: np.ndarray) -> np.ndarray:
@@ -133,7 +124,7 @@ def main(argv=None) -> int:
             g["real_over_normal"] = g["rms_real_m"] / normal[group]["rms_real_m"]
             g["samples_over_normal"] = g["rms_samples_m"] / normal[group]["rms_samples_m"]
     out = {"command": " ".join(sys.argv), "run": a.run, "judge": a.judge, "split": a.split,
-           "temperature": a.temperature, "style_strength": strength, "samples": a.samples, "groups": list(GROUPS),
+           "temperature": a.temperature, "style_strength": strength, "samples": a.samples, "groups": list(M.JOINT_GROUPS),
            "per_style": per_style}
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(out, indent=1))

@@ -30,6 +30,8 @@ from . import metrics as M
 from .likelihood import evaluate_windows
 
 NLL_FRAMES = 64
+#: The fewest generated frames a clip must give (after its ``tau`` frames of context) to be scored.
+MIN_SCORED_FRAMES = 16
 #: Piece length (frames) for the spread of real clips with similar controls (1.6 s at 20 fps: one gait cycle or more).
 SPREAD_FRAMES = 32
 
@@ -136,10 +138,10 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     context = max([tau] + [registry.spec(c.model_type).context_frames(c.model) for _, c, _, _ in loaded])
     joints = list(clips[0].features.skeleton.pose_joints)
     toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
-    long_clips = [c for c in clips if c.features.num_frames >= tau + 16]
+    long_clips = [c for c in clips if c.features.num_frames >= tau + MIN_SCORED_FRAMES]
     left_out = [{"file": c.name, "why": f"{c.features.num_frames} frames at {cfg0.fps:g} fps; the motion metrics need "
-                 f"at least {tau + 16} (tau = {tau} frames of context and 16 generated)"}
-                for c in clips if c.features.num_frames < tau + 16]
+                 f"at least {tau + MIN_SCORED_FRAMES} (tau = {tau} frames of context and {MIN_SCORED_FRAMES} "
+                 f"generated)"} for c in clips if c.features.num_frames < tau + MIN_SCORED_FRAMES]
     for item in left_out:
         warnings.warn(f"evaluate: left out {item['file']}: {item['why']}", stacklevel=2)
     if not long_clips:

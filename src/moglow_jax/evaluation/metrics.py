@@ -43,11 +43,28 @@ def stance_fraction(world: np.ndarray, fps: float, toe_indices) -> float:
     return float((v < SKATE_SPEED_MS).mean())
 
 
+def jerk_magnitudes(world: np.ndarray, fps: float) -> np.ndarray:
+    """``(F - 3, J)``: each joint's jerk magnitude (m/s^3) at each third finite difference."""
+    return np.linalg.norm(np.diff(world, n=3, axis=0) * fps**3, axis=-1)
+
+
 def jerk(world: np.ndarray, fps: float) -> float:
     if len(world) < 4:
         return float("nan")
-    d3 = np.diff(world, n=3, axis=0) * fps**3
-    return float(np.linalg.norm(d3, axis=-1).mean())
+    return float(jerk_magnitudes(world, fps).mean())
+
+
+#: Joint groups by name prefix, for reading a metric per body part: the legs, the trunk and the arms.
+JOINT_GROUPS = {
+    "legs": ("UpperLeg", "LowerLeg", "Foot", "Toes"),
+    "trunk": ("Hips", "Spine", "Chest", "Neck", "Head"),
+    "arms": ("Shoulder", "UpperArm", "LowerArm", "Hand"),
+}
+
+
+def joint_group_indices(joints: list[str]) -> dict[str, list[int]]:
+    """Each of :data:`JOINT_GROUPS`' indices into ``joints``."""
+    return {group: [j for j, n in enumerate(joints) if n.startswith(prefixes)] for group, prefixes in JOINT_GROUPS.items()}
 
 
 def kinetic_features(world: np.ndarray, fps: float) -> np.ndarray:
