@@ -95,7 +95,7 @@ def test_sample_from_latents_then_encode_returns_latents(name):
 
 
 @pytest.mark.parametrize("weight,contact", [("previous", "clipped"), ("current", "clipped"), ("either", "clipped"),
-                                            ("previous", "level"), ("either", "level")])
+                                            ("previous", "level"), ("either", "level"), ("both", "level")])
 def test_carry_log_det_is_its_jacobian(weight, contact, x64):
     """The carry's log-determinant per frame is log |det d(carry_normalise)/dx| (float64, autodiff Jacobian), for
     contacts inside and outside [0, 1] (and on both sides of the level); generating inverts it."""

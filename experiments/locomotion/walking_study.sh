@@ -46,6 +46,7 @@ case "${1:-rows}" in
       [carry_acceleration]="--set foot_carry_swing=acceleration"
       [carry_current]="--set foot_carry_weight=current"
       [carry_either]="--set foot_carry_weight=either"
+      [carry_both]="--set foot_carry_weight=both"
       [planted_half]="--set foot_carry_planted_factor=0.5"
       [planted_double]="--set foot_carry_planted_factor=2"
       [contact_level]="--set foot_carry_contact=level"

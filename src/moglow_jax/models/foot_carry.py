@@ -8,7 +8,7 @@ forward, dtheta)``, the same world point seen from root ``t`` is
 
 MoGlow with a carry puts a conditional affine map after its flow ``f`` (per carried feature, in normalised units),
 weighted by the joint's own contact ``w`` (of the previous frame, ``weight="previous"``; of the frame itself,
-``"current"``; or the larger of the two, ``"either"``), read as a number, ``w = clip(contact, 0, 1)``
+``"current"``; the larger of the two, ``"either"``; or the smaller, ``"both"``), read as a number, ``w = clip(contact, 0, 1)``
 (``contact="clipped"``), or as set or not, ``w = 1[contact > 0.5]`` (``contact="level"``: the level every other
 reader of the sampled contacts uses, :data:`moglow_jax.data.dataset.CONTACT_LEVEL`)::
 
@@ -45,9 +45,9 @@ from ..data.features import CONTACT_JOINTS
 
 #: The joints carried: those with a contact feature, each paired with its own.
 CARRIED_JOINTS = CONTACT_JOINTS
-#: Whose contact weights the carry: the previous frame's (a function of the conditioning alone), the frame's own, or
-#: the larger of the two.
-WEIGHTS = ("previous", "current", "either")
+#: Whose contact weights the carry: the previous frame's (a function of the conditioning alone), the frame's own, the
+#: larger of the two, or the smaller (held in both frames: a landing and a lift swing freely).
+WEIGHTS = ("previous", "current", "either", "both")
 #: How the swinging spread is measured (:meth:`FootCarry.fit`).
 SWINGS = ("step", "acceleration")
 #: How a contact feature becomes the weight ``w``: clipped to [0, 1], or 1 above the contact level and 0 below.
@@ -133,11 +133,11 @@ class FootCarry:
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
         ("step") or of ``x_t - 2 x_{t-1} + x_{t-2}`` ("acceleration": what the flow cannot tell from the past, so
         ``r`` balances the flow's uncertainty in the two cases). ``weight``: a joint counts as planted where its
-        contact in the previous frame (``"previous"``), in the frame itself (``"current"``) or in either
-        (``"either"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the measured spread (below 1:
-        a harder pull; the likelihood is exact for any positive factor). ``contact``: how the map reads a contact
-        (:data:`CONTACT_READS`). A skeleton without the carried joints or
-        contacts, or with their features dropped as constant, is an error naming what is missing."""
+        contact in the previous frame (``"previous"``), in the frame itself (``"current"``), in either
+        (``"either"``) or in both (``"both"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the
+        measured spread (below 1: a harder pull; the likelihood is exact for any positive factor). ``contact``: how
+        the map reads a contact (:data:`CONTACT_READS`). A skeleton without the carried joints or contacts, or with
+        their features dropped as constant, is an error naming what is missing."""
         check_settings(swing, weight, planted_factor, contact)
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
@@ -157,7 +157,7 @@ class FootCarry:
         for f in features:
             x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
             before, now = f.contacts[first - 1 : -1] > 0.5, f.contacts[first:] > 0.5
-            down = {"previous": before, "current": now, "either": before | now}[weight][..., None]
+            down = {"previous": before, "current": now, "either": before | now, "both": before & now}[weight][..., None]
             planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
             moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
             swung.append(np.where(down, np.nan, moved))
@@ -197,8 +197,10 @@ class FootCarry:
             w = contact(prev)
         elif self.weight == "current":
             w = contact(pose)
-        else:
+        elif self.weight == "either":
             w = jnp.maximum(contact(prev), contact(pose))
+        else:
+            w = jnp.minimum(contact(prev), contact(pose))
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
         log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
         mu = (1 - jnp.exp(log_sigma)) * q

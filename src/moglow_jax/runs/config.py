@@ -59,7 +59,8 @@ class TrainConfig:
     foot_carry_swing: str = "step"
     #: Whose contact weights the carry (models.foot_carry.WEIGHTS): "previous" (the previous frame's, a function of
     #: the conditioning alone), "current" (the frame's own sampled contact: the frame a foot lifts swings freely) or
-    #: "either" (the larger: the frame a foot lands is held too; the ``demo`` and ``cpu`` presets), each measured on
+    #: "either" (the larger: the frame a foot lands is held too; the ``demo`` and ``cpu`` presets) or "both" (the
+    #: smaller: only a joint in contact in both frames is held; its landing and lift swing freely), each measured on
     #: validation in experiments/locomotion/README.md.
     foot_carry_weight: str = "previous"
     #: The carry's planted spread is this factor times the one measured on the training data (models.foot_carry):
