@@ -141,6 +141,46 @@ def test_sampler_memory_grows_with_frames_not_windows(data_dir, tmp_path, monkey
     assert peak < 200 * frames * 8
 
 
+def test_windows_past_a_clips_end_are_padded_and_masked(data_dir, tmp_path, monkeypatch):
+    """With ``min_real_frames`` the clips shorter than a window are trained on: every window holds at least that
+    many of one clip's frames first (mask 1), then copies of the clip's last frame (mask 0); at
+    ``min_real_frames = window`` the windows are exactly the whole-window sampler's."""
+    monkeypatch.setenv("MOGLOW_CACHE", str(tmp_path))
+    runs = [c for c in D.load_split("val", data_dir) if c.content == "run"]
+    clips = [c for c in runs if c.features.num_frames < 80][:4] + [c for c in runs if c.features.num_frames >= 80][:2]
+    norm = D.Normaliser.fit(clips)
+    lengths = np.array([c.features.num_frames for c in clips])
+    window, need = 80, 30
+    assert lengths.min() >= need and (lengths < window).sum() == 4  # most runs are shorter than a window
+    whole = D.WindowSampler.from_clips(clips, norm, window, batch_size=8, seed=3)
+    assert whole.num_windows == np.maximum(lengths - window + 1, 0).sum() and "frame_mask" not in whole.batch(0)
+    padded = D.WindowSampler.from_clips(clips, norm, window, batch_size=64, seed=3, min_real_frames=need)
+    assert padded.num_windows == (lengths - need + 1).sum()
+    batch = padded.batch(2)
+    mask = batch["frame_mask"]
+    assert mask.shape == (64, window) and np.all(mask[:, :need] == 1) and (mask == 0).any()
+    assert np.all(np.diff(mask, axis=1) <= 0)  # real frames, then padding
+    chosen = padded.starts[np.random.default_rng([3, 2]).integers(0, padded.num_windows, 64)]
+    offsets = np.concatenate([[0], np.cumsum(lengths + window - need)[:-1]])
+    for row, start in enumerate(chosen):
+        k = np.searchsorted(offsets, start, side="right") - 1
+        first = start - offsets[k]
+        n = int(mask[row].sum())
+        assert n == min(window, lengths[k] - first)
+        frames = norm.poses(clips[k].features.pose_vectors())
+        joints = ~norm.constant & ~norm.contact  # the batch jitters the constants and dequantises the contacts
+        np.testing.assert_array_equal(batch["poses"][row, :n][:, joints], frames[first : first + n][:, joints].astype(np.float32))
+        np.testing.assert_array_equal(batch["poses"][row, n:][:, joints],
+                                      np.repeat(batch["poses"][row, n - 1 : n][:, joints], window - n, 0))
+        np.testing.assert_array_equal(batch["controls"][row, n:], np.repeat(batch["controls"][row, n - 1 : n], window - n, 0))
+    same = D.WindowSampler.from_clips(clips, norm, window, batch_size=8, seed=3, min_real_frames=window)
+    np.testing.assert_array_equal(same.starts, whole.starts)
+    np.testing.assert_array_equal(same.batch(4)["poses"], whole.batch(4)["poses"])
+    assert np.all(same.batch(4)["frame_mask"] == 1)
+    with pytest.raises(ValueError, match="min_real_frames must be between 1 and the window's 80 frames"):
+        D.WindowSampler.from_clips(clips, norm, window, 8, min_real_frames=0)
+
+
 def test_missing_data_says_how_to_get_it(tmp_path, monkeypatch):
     monkeypatch.delenv("MOGLOW_DATA", raising=False)
     with pytest.raises(D.DataNotFoundError, match="moglow-jax download"):

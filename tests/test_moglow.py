@@ -350,3 +350,28 @@ def test_states_from_another_model_and_bad_options_are_named():
         mg.log_prob_step(TINY, params, good, poses[:, 3, :6], controls[:, 3])
     with pytest.raises(ValueError, match="scale_kind must be"):
         replace(TINY, scale_kind="softplus")
+
+
+@pytest.mark.parametrize("name", ["gtcn", "lookahead_global", "foot_carry_level"])
+def test_masked_nll_is_the_nll_of_the_window_cut_at_its_padding(name, x64):
+    """A window whose last frames are padding (``frame_mask`` 0, as the training sampler pads a short clip) scores
+    as the window cut where the padding starts: the conditioners are causal, and a predicted frame counts only when
+    the frames its conditioning reads (``lookahead`` after it) are real. Whatever the padding holds."""
+    cfg = VARIANTS[name]
+    params, poses, controls, g = (_f64(a) for a in make(cfg, batch=2, frames=14))
+    real = (14, 9)  # the second window's clip ends after 9 frames
+    mask = np.ones((2, 14))
+    mask[1, real[1]:] = 0
+    junk = jax.random.normal(jax.random.PRNGKey(3), poses.shape, jnp.float64) * 5.0
+    padded = jnp.where(mask[..., None] > 0, poses, junk)
+    got = mg.nll(cfg, params, padded, jnp.where(mask[..., None] > 0, controls, 3.0), g, frame_mask=jnp.asarray(mask))
+    per_frame = []
+    for b, n in enumerate(real):
+        gb = None if g is None else g[b : b + 1]
+        ll = mg.frame_log_likelihood(cfg, params, poses[b : b + 1, :n], controls[b : b + 1, :n], gb)
+        per_frame.append(np.asarray(ll).ravel())
+    want = -np.concatenate(per_frame).mean() / cfg.pose_dim
+    np.testing.assert_allclose(float(got), want, rtol=1e-10)
+    # An all-real mask is the plain mean.
+    full = mg.nll(cfg, params, poses, controls, g, frame_mask=jnp.ones((2, 14)))
+    np.testing.assert_allclose(float(full), float(mg.nll(cfg, params, poses, controls, g)), rtol=1e-12)

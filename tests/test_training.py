@@ -16,6 +16,7 @@ import pytest
 
 from moglow_jax import cli
 from moglow_jax.runs import Run, RunError, build_config, load_params, resume_config
+from moglow_jax.runs.config import TrainConfig
 from moglow_jax.training import trainer
 from moglow_jax.training.optim import noam_schedule
 from moglow_jax.training.steps import make_train_step
@@ -101,6 +102,12 @@ def test_configuration_overrides_and_errors():
         build_config("huge")
     with pytest.raises(ValueError, match="constant_features must be 'jitter' or 'drop'"):
         build_config("tiny", ["constant_features=remove"])
+    with pytest.raises(ValueError, match="min_window_frames must be between 0 .* and window_frames=30, got 31"):
+        build_config("tiny", ["min_window_frames=31"])
+    with pytest.raises(ValueError, match="min_window_frames=5 pads windows past a clip's end, which 'lstm_mse' cannot"):
+        build_config("tiny", ["min_window_frames=5"], model_type="lstm_mse")
+    assert TrainConfig.from_dict({k: v for k, v in build_config("tiny").to_dict().items()
+                                  if k != "min_window_frames"}).min_window_frames == 0  # runs saved before it
     # On --resume only the run's length and reporting can change; a model or data setting is refused by name.
     saved = build_config("tiny", ["steps=7"])
     assert resume_config(saved, ["steps=20", "val_every=5"]) == build_config("tiny", ["steps=20", "val_every=5"])
@@ -165,6 +172,19 @@ def test_data_parallel_over_four_devices_equals_single_device(data_dir, cache, t
     _finish(multi)
     assert int(np.load(tmp_path / "four.npz")["devices"]) == 4
     _compare(single_device_run, tmp_path / "four.npz", 2e-4)
+
+
+def test_data_parallel_with_padded_windows_equals_single_device(data_dir, cache, tmp_path):
+    """Windows padded past their clips' ends (min_window_frames) leave different numbers of real frames on each
+    device; the step weighs the devices by them, so four devices still take one device's step."""
+    padded = [*QUICK, "window_frames=30", "min_window_frames=1"]
+    one = _worker([str(tmp_path / "r1"), str(tmp_path / "one.npz"), str(data_dir), *padded],
+                  {"XLA_FLAGS": child_xla_flags()})
+    _finish(one)
+    four = _worker([str(tmp_path / "r4"), str(tmp_path / "four.npz"), str(data_dir), *padded],
+                   {"XLA_FLAGS": child_xla_flags(), "MOGLOW_TEST_CPU_DEVICES": "4"})
+    _finish(four)
+    _compare(tmp_path / "one.npz", tmp_path / "four.npz", 2e-4)
 
 
 def test_cpu_device_count_choice_and_errors():

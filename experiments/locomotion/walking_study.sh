@@ -5,6 +5,7 @@
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
 #   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe with the contact read clipped (before `level`), to STEPS (default 4,500)
 #   experiments/locomotion/walking_study.sh main-level    # the `cpu` recipe as it is now (the contact read against its level), to STEPS (default 4,500)
+#   experiments/locomotion/walking_study.sh main-pad    # the same, trained on the clips shorter than a window too (min_window_frames=30)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -31,6 +32,7 @@ case "${1:-rows}" in
   main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
   main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=clipped ;;
   main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level ;;
+  main-pad) train cpu main-pad --set steps="${STEPS:-4500}" --set min_window_frames=30 ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -47,6 +49,7 @@ case "${1:-rows}" in
       [carry_current]="--set foot_carry_weight=current"
       [carry_either]="--set foot_carry_weight=either"
       [carry_both]="--set foot_carry_weight=both"
+      [pad]="--set min_window_frames=30"
       [planted_half]="--set foot_carry_planted_factor=0.5"
       [planted_double]="--set foot_carry_planted_factor=2"
       [contact_level]="--set foot_carry_contact=level"
@@ -58,5 +61,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|main-either|main-level|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|rows" >&2; exit 2 ;;
 esac

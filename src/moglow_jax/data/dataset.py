@@ -321,6 +321,12 @@ class WindowSampler:
     Holds the normalised frames of all clips concatenated (memory grows with the frames in the dataset)
     and the valid start indices; batch ``i`` is drawn from ``numpy.random.default_rng([seed, i])``, so
     the data order is a pure function of ``(seed, step)`` and a resumed run sees the same batches.
+
+    By default a window lies inside one clip, so a clip shorter than ``window`` frames is never trained on. With
+    ``min_real_frames`` (:meth:`from_clips`) a window may run past its clip's last frame as long as its first
+    ``min_real_frames`` frames are the clip's: each clip is followed by ``window - min_real_frames`` copies of its
+    last frame, and each batch has ``frame_mask`` ``(batch, window)``, 1 on the clip's frames and 0 on the copies,
+    for a loss that leaves them out (the conditioners are causal, so the copies change nothing before them).
     """
 
     poses: np.ndarray  # (total_frames, D) float32, normalised
@@ -333,24 +339,39 @@ class WindowSampler:
     seed: int = 0
     shard: tuple[int, int] = (0, 1)  # (index, count): each process takes its slice of every batch
     normaliser: Normaliser | None = None
+    frame_mask: np.ndarray | None = None  # (total_frames,) float32: 1 on a clip's frames, 0 on the padding after it
     _index: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         self._index = np.arange(self.window)
 
     @classmethod
-    def from_clips(cls, clips: list[Clip], normaliser: Normaliser, window: int, batch_size: int, seed: int = 0, shard=(0, 1)):
-        usable = [c for c in clips if c.features.num_frames >= window]
+    def from_clips(cls, clips: list[Clip], normaliser: Normaliser, window: int, batch_size: int, seed: int = 0,
+                   shard=(0, 1), min_real_frames: int | None = None):
+        """``min_real_frames``: None, every window inside one clip; else the fewest of a clip's own frames a window
+        may hold (the rest padding, masked: the class docstring), from 1 to ``window``."""
+        need = window if min_real_frames is None else min_real_frames
+        if not 1 <= need <= window:
+            raise ValueError(f"min_real_frames must be between 1 and the window's {window} frames, got {min_real_frames}")
+        usable = [c for c in clips if c.features.num_frames >= need]
         if not usable:
-            raise ValueError(f"no clip has the {window} frames a training window needs")
-        poses = np.concatenate([normaliser.poses(c.features.pose_vectors()) for c in usable]).astype(np.float32)
-        controls = np.concatenate([normaliser.controls(c.features.controls) for c in usable]).astype(np.float32)
+            raise ValueError(f"no clip has the {need} frames a training window needs")
+        pad = window - need
+
+        def padded(x):  # the clip, then ``pad`` copies of its last frame
+            return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)])
+
+        poses = np.concatenate([padded(normaliser.poses(c.features.pose_vectors())) for c in usable]).astype(np.float32)
+        controls = np.concatenate([padded(normaliser.controls(c.features.controls)) for c in usable]).astype(np.float32)
         lengths = np.array([c.features.num_frames for c in usable])
-        offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        starts = np.concatenate([o + np.arange(n - window + 1) for o, n in zip(offsets, lengths)])
-        style = np.repeat([STYLES.index(c.style) if c.style in STYLES else 0 for c in usable], lengths)
-        content = np.repeat([CONTENTS.index(c.content) if c.content in CONTENTS else 0 for c in usable], lengths)
-        return cls(poses, controls, starts, style, content, window, batch_size, seed, tuple(shard), normaliser)
+        offsets = np.concatenate([[0], np.cumsum(lengths + pad)[:-1]])
+        starts = np.concatenate([o + np.arange(n - need + 1) for o, n in zip(offsets, lengths)])
+        style = np.repeat([STYLES.index(c.style) if c.style in STYLES else 0 for c in usable], lengths + pad)
+        content = np.repeat([CONTENTS.index(c.content) if c.content in CONTENTS else 0 for c in usable], lengths + pad)
+        mask = None
+        if min_real_frames is not None:
+            mask = np.concatenate([np.r_[np.ones(n, np.float32), np.zeros(pad, np.float32)] for n in lengths])
+        return cls(poses, controls, starts, style, content, window, batch_size, seed, tuple(shard), normaliser, mask)
 
     @property
     def num_windows(self) -> int:
@@ -368,7 +389,10 @@ class WindowSampler:
         per = self.batch_size // n
         sl = slice(i * per, (i + 1) * per)
         chosen, idx, poses = chosen[sl], idx[sl], poses[sl]
-        return {"poses": poses, "controls": self.controls[idx], "style": self.style[chosen], "content": self.content[chosen]}
+        out = {"poses": poses, "controls": self.controls[idx], "style": self.style[chosen], "content": self.content[chosen]}
+        if self.frame_mask is not None:
+            out["frame_mask"] = self.frame_mask[idx]
+        return out
 
 
 def all_windows(clips: list[Clip], normaliser: Normaliser, window: int, hop: int | None = None, seed: int = 1234) -> dict:

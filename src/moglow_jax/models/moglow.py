@@ -204,11 +204,20 @@ def frame_log_likelihood(cfg: MoGlowConfig, params, poses, controls, global_cond
 
 
 def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout_key=None, pose_keep=None,
-        flow=None, base=None) -> Array:
-    """Mean negative log-likelihood in nats per dimension (the training loss)."""
+        flow=None, base=None, frame_mask=None) -> Array:
+    """Mean negative log-likelihood in nats per dimension (the training loss).
+
+    ``frame_mask`` ``(batch, N)`` over the window's frames (:class:`moglow_jax.data.dataset.WindowSampler`): 1 on
+    real frames, 0 on padding after them. A predicted frame counts when every frame its conditioning reads is real
+    (its own, and the ``lookahead`` after it); the mean is over those. The conditioners are causal, so this is the
+    NLL of the window cut where its padding starts."""
     ll = frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key, pose_keep=pose_keep,
                               flow=flow, base=base)
-    return -jnp.mean(ll) / cfg.pose_dim
+    if frame_mask is None:
+        return -jnp.mean(ll) / cfg.pose_dim
+    first = cfg.tau + cfg.lookahead  # the last frame predicted frame 0 reads
+    counted = jnp.asarray(frame_mask, ll.dtype)[:, first : first + ll.shape[1]]
+    return -jnp.sum(ll * counted) / jnp.maximum(jnp.sum(counted), 1.0) / cfg.pose_dim
 
 
 def nats_per_dim_to_bits_per_frame(nats_per_dim, pose_dim: int):

@@ -23,7 +23,8 @@ A :class:`ModelSpec` gives:
 :func:`compiled_rollout` is the jitted ``rollout`` that sampling and evaluation share: one compilation per model
 configuration and number of frames, whatever the temperature, controls or starting poses.
 
-``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)``.
+``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)`` and
+``frame_mask (B, N)`` (1 on a clip's frames, 0 on the padding after them; only for a spec with ``masks_frames``).
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ class ModelSpec:
     sample_long: Callable | None = None
     #: Parameters in an older layout (saved by an earlier version) to the current one; current ones unchanged.
     upgrade_params: Callable = lambda params: params
+    #: Whether ``loss`` leaves out the frames a batch's ``frame_mask`` marks as padding.
+    masks_frames: bool = False
 
     @property
     def autoregressive(self) -> bool:
@@ -75,11 +78,12 @@ _MOGLOW = ModelSpec(
     context_frames=_autoregressive_context,
     init=lambda cfg, key, b: moglow.init(cfg, key, b["poses"], b["controls"], b.get("global_cond")),
     loss=lambda cfg, p, b, noise: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond"),
-                                             pose_keep=noise.get("keep")),
+                                             pose_keep=noise.get("keep"), frame_mask=b.get("frame_mask")),
     eval_nll=lambda cfg, p, b: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond")),
     noise=_dropout_noise,
     rollout=moglow.sample,
     upgrade_params=moglow.upgrade_params,
+    masks_frames=True,
 )
 
 _FIXED = ModelSpec(

@@ -36,6 +36,11 @@ class TrainConfig:
     steps: int = 4000  # training steps (optimiser updates); the model's flow steps are model.flow_steps
     batch_size: int = 32
     window_frames: int = 70  # predicted frames per training window (tau more frames precede them)
+    #: 0: every training window lies inside one clip, so clips shorter than ``tau + window_frames`` frames are left
+    #: out (at 10 + 70 frames, 218 of the capture's 255 training runs, every run of five of its seven styles). N > 0: a
+    #: window may run past its clip's end as long as N of its predicted frames are the clip's; the rest is padding,
+    #: left out of the loss (data.dataset.WindowSampler; MoGlow only). Measured in experiments/locomotion/README.md.
+    min_window_frames: int = 0
     peak_lr: float = 1e-3
     warmup: int = 1000
     floor_lr: float = 1e-4
@@ -274,6 +279,12 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor,
                         cfg.foot_carry_contact)
+    if not 0 <= cfg.min_window_frames <= cfg.window_frames:
+        raise ValueError(f"min_window_frames must be between 0 (whole windows) and window_frames={cfg.window_frames}, "
+                         f"got {cfg.min_window_frames}")
+    if cfg.min_window_frames and not registry.spec(cfg.model_type).masks_frames:
+        raise ValueError(f"min_window_frames={cfg.min_window_frames} pads windows past a clip's end, which "
+                         f"{cfg.model_type!r} cannot leave out of its loss; use min_window_frames=0")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)

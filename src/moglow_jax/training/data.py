@@ -48,7 +48,8 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
         raise ValueError(f"window_frames={cfg.window_frames} must be a multiple of {multiple} for {cfg.model_type}")
     window = cfg.window_frames + spec.context_frames(cfg.model)
     shard = (jax.process_index(), jax.process_count())
-    sampler = D.WindowSampler.from_clips(train, normaliser, window, cfg.batch_size, cfg.seed, shard)
+    min_real = spec.context_frames(cfg.model) + cfg.min_window_frames if cfg.min_window_frames else None
+    sampler = D.WindowSampler.from_clips(train, normaliser, window, cfg.batch_size, cfg.seed, shard, min_real)
     val_windows = D.all_windows(val, normaliser, window)
     n = min(cfg.val_windows, len(val_windows["poses"]))
     val_windows = {k: v[:n] for k, v in val_windows.items()}
@@ -70,6 +71,8 @@ def with_carry(cfg: TrainConfig, train: list, normaliser: D.Normaliser) -> Train
 
 def model_batch(cfg: TrainConfig, raw: dict) -> dict:
     batch = {"poses": raw["poses"], "controls": raw["controls"]}
+    if "frame_mask" in raw:
+        batch["frame_mask"] = raw["frame_mask"]
     if cfg.condition_on_style:
         batch["global_cond"] = np.eye(len(D.STYLES), dtype=np.float32)[raw["style"]]
     return batch
