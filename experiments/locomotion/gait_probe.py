@@ -2,6 +2,7 @@
 
     python experiments/locomotion/gait_probe.py --run RUN --paths straight stop-and-go --contents walk run \
         --temperatures 0.2 1.0 --samples 8 --split val --out experiments/locomotion/results/gait_probe_....json
+    python experiments/locomotion/gait_probe.py --table results/gait_probe_*.json     # a markdown table
 
 The samples are those of ``evaluate --paths`` (the same starts: real clips of the content spread over the split,
 the same path controls and seed). Per run, path, content and temperature, next to the split's real clips of the
@@ -61,7 +62,31 @@ def real_row(clips, joints, fps) -> dict:
     return row
 
 
+def table(files: list[str]) -> str:
+    """A markdown table of result files: per run, content, path and temperature, and the real clips' rows."""
+    head = ("| run | content | path | T | stance | skating | held toes skating | low toe frames | toe height, 95% (m) |\n"
+            "|---|---|---|---|---|---|---|---|---|")
+    lines, real = [head], {}
+    for f in files:
+        d = json.loads(Path(f).read_text())
+        real.update(d["real"])
+        for r in d["rows"]:
+            held = r["skate_sources"]["by_contact_previous_current"]["11"]["skate_fraction"]
+            lines.append(f"| {Path(d['run']).name} | {r['content']} | {r['path']} | {r['temperature']} | "
+                         f"{r['stance_fraction']:.3f} | {r['skate_fraction']:.3f} | {held:.3f} | "
+                         f"{r['toe_height']['low_share']:.3f} | {r['toe_height']['quantiles_m']['95']:.3f} |")
+    for content, r in real.items():
+        lines.append(f"| real clips | {content} | – | – | {r['stance_fraction']:.3f} | {r['skate_fraction']:.3f} | – | "
+                     f"{r['toe_height']['low_share']:.3f} | {r['toe_height']['quantiles_m']['95']:.3f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--table"]:
+        print(table(argv[1:]))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", required=True, help="run directory (RUN@STEP: a kept checkpoint)")
     ap.add_argument("--paths", nargs="+", default=list(P.BUILT_IN), choices=list(P.BUILT_IN))
