@@ -179,6 +179,12 @@ def test_windows_past_a_clips_end_are_padded_and_masked(data_dir, tmp_path, monk
     assert np.all(same.batch(4)["frame_mask"] == 1)
     with pytest.raises(ValueError, match="min_real_frames must be between 1 and the window's 80 frames"):
         D.WindowSampler.from_clips(clips, norm, window, 8, min_real_frames=0)
+    # The ends of every clip masked as well: the same windows, 0 on the first and last 12 frames of each clip.
+    ends = D.WindowSampler.from_clips(clips, norm, window, batch_size=64, seed=3, min_real_frames=need, end_frames=12)
+    np.testing.assert_array_equal(ends.batch(2)["poses"], batch["poses"])
+    for k, n in enumerate(lengths):
+        m = ends.frame_mask[offsets[k] : offsets[k] + n + window - need]
+        np.testing.assert_array_equal(m, np.r_[np.zeros(12), np.ones(n - 24), np.zeros(12 + window - need)])
 
 
 def test_missing_data_says_how_to_get_it(tmp_path, monkeypatch):

@@ -106,8 +106,13 @@ def test_configuration_overrides_and_errors():
         build_config("tiny", ["min_window_frames=31"])
     with pytest.raises(ValueError, match="min_window_frames=5 pads windows past a clip's end, which 'lstm_mse' cannot"):
         build_config("tiny", ["min_window_frames=5"], model_type="lstm_mse")
-    assert TrainConfig.from_dict({k: v for k, v in build_config("tiny").to_dict().items()
-                                  if k != "min_window_frames"}).min_window_frames == 0  # runs saved before it
+    with pytest.raises(ValueError, match="clip_end_frames=3: 'lstm_gauss' cannot leave frames out of its loss"):
+        build_config("tiny", ["clip_end_frames=3"], model_type="lstm_gauss")
+    with pytest.raises(ValueError, match="clip_end_frames must be >= 0, got -1"):
+        build_config("tiny", ["clip_end_frames=-1"])
+    old = TrainConfig.from_dict({k: v for k, v in build_config("tiny").to_dict().items()
+                                 if k not in ("min_window_frames", "clip_end_frames")})  # a run saved before them
+    assert (old.min_window_frames, old.clip_end_frames) == (0, 0)
     # On --resume only the run's length and reporting can change; a model or data setting is refused by name.
     saved = build_config("tiny", ["steps=7"])
     assert resume_config(saved, ["steps=20", "val_every=5"]) == build_config("tiny", ["steps=20", "val_every=5"])

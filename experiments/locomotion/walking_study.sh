@@ -6,6 +6,7 @@
 #   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe with the contact read clipped (before `level`), to STEPS (default 4,500)
 #   experiments/locomotion/walking_study.sh main-level    # the `cpu` recipe as it is now (the contact read against its level), to STEPS (default 4,500)
 #   experiments/locomotion/walking_study.sh main-pad    # the same, trained on the clips shorter than a window too (min_window_frames=30)
+#   experiments/locomotion/walking_study.sh main-pad-ends    # and the 12 frames at each end of every clip left out of the loss
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -33,6 +34,7 @@ case "${1:-rows}" in
   main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=clipped ;;
   main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level ;;
   main-pad) train cpu main-pad --set steps="${STEPS:-4500}" --set min_window_frames=30 ;;
+  main-pad-ends) train cpu main-pad_ends --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=12 ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -50,6 +52,8 @@ case "${1:-rows}" in
       [carry_either]="--set foot_carry_weight=either"
       [carry_both]="--set foot_carry_weight=both"
       [pad]="--set min_window_frames=30"
+      [pad_ends]="--set min_window_frames=30 --set clip_end_frames=12"
+      [ends]="--set clip_end_frames=12"
       [planted_half]="--set foot_carry_planted_factor=0.5"
       [planted_double]="--set foot_carry_planted_factor=2"
       [contact_level]="--set foot_carry_contact=level"
@@ -61,5 +65,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|main-pad-ends|rows" >&2; exit 2 ;;
 esac

@@ -326,7 +326,9 @@ class WindowSampler:
     ``min_real_frames`` (:meth:`from_clips`) a window may run past its clip's last frame as long as its first
     ``min_real_frames`` frames are the clip's: each clip is followed by ``window - min_real_frames`` copies of its
     last frame, and each batch has ``frame_mask`` ``(batch, window)``, 1 on the clip's frames and 0 on the copies,
-    for a loss that leaves them out (the conditioners are causal, so the copies change nothing before them).
+    for a loss that leaves them out (the conditioners are causal, so the copies change nothing before them). With
+    ``end_frames`` the mask is 0 on that many frames at each end of every clip as well: there the smoothed root,
+    whose Gaussian is cut at the clip's ends, lags the body (:func:`moglow_jax.data.features.gaussian_smooth`).
     """
 
     poses: np.ndarray  # (total_frames, D) float32, normalised
@@ -347,9 +349,12 @@ class WindowSampler:
 
     @classmethod
     def from_clips(cls, clips: list[Clip], normaliser: Normaliser, window: int, batch_size: int, seed: int = 0,
-                   shard=(0, 1), min_real_frames: int | None = None):
+                   shard=(0, 1), min_real_frames: int | None = None, end_frames: int = 0):
         """``min_real_frames``: None, every window inside one clip; else the fewest of a clip's own frames a window
-        may hold (the rest padding, masked: the class docstring), from 1 to ``window``."""
+        may hold (the rest padding, masked: the class docstring), from 1 to ``window``. ``end_frames``: the first
+        and last ``end_frames`` frames of every clip are masked too (they still condition the frames after them)."""
+        if end_frames < 0:
+            raise ValueError(f"end_frames must be >= 0, got {end_frames}")
         need = window if min_real_frames is None else min_real_frames
         if not 1 <= need <= window:
             raise ValueError(f"min_real_frames must be between 1 and the window's {window} frames, got {min_real_frames}")
@@ -369,8 +374,12 @@ class WindowSampler:
         style = np.repeat([STYLES.index(c.style) if c.style in STYLES else 0 for c in usable], lengths + pad)
         content = np.repeat([CONTENTS.index(c.content) if c.content in CONTENTS else 0 for c in usable], lengths + pad)
         mask = None
-        if min_real_frames is not None:
-            mask = np.concatenate([np.r_[np.ones(n, np.float32), np.zeros(pad, np.float32)] for n in lengths])
+        if min_real_frames is not None or end_frames:
+            def clip_mask(n):
+                m = np.r_[np.zeros(min(end_frames, n), np.float32), np.ones(max(n - 2 * end_frames, 0), np.float32)]
+                return np.r_[m, np.zeros(n + pad - len(m), np.float32)]
+
+            mask = np.concatenate([clip_mask(n) for n in lengths])
         return cls(poses, controls, starts, style, content, window, batch_size, seed, tuple(shard), normaliser, mask)
 
     @property

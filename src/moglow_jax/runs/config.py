@@ -41,6 +41,10 @@ class TrainConfig:
     #: window may run past its clip's end as long as N of its predicted frames are the clip's; the rest is padding,
     #: left out of the loss (data.dataset.WindowSampler; MoGlow only). Measured in experiments/locomotion/README.md.
     min_window_frames: int = 0
+    #: Frames at each end of every training clip left out of the loss (they still condition the frames after them;
+    #: MoGlow only): the smoothed root's Gaussian is cut at a clip's ends, so there the root lags the body (at a
+    #: run's last frame by about 0.37 m, its speed 1.1 m/s against 2.8). 12 frames is the Gaussian's 3 sigma at 20 fps.
+    clip_end_frames: int = 0
     peak_lr: float = 1e-3
     warmup: int = 1000
     floor_lr: float = 1e-4
@@ -285,6 +289,11 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     if cfg.min_window_frames and not registry.spec(cfg.model_type).masks_frames:
         raise ValueError(f"min_window_frames={cfg.min_window_frames} pads windows past a clip's end, which "
                          f"{cfg.model_type!r} cannot leave out of its loss; use min_window_frames=0")
+    if cfg.clip_end_frames < 0:
+        raise ValueError(f"clip_end_frames must be >= 0, got {cfg.clip_end_frames}")
+    if cfg.clip_end_frames and not registry.spec(cfg.model_type).masks_frames:
+        raise ValueError(f"clip_end_frames={cfg.clip_end_frames}: {cfg.model_type!r} cannot leave frames out of its "
+                         f"loss; use clip_end_frames=0")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
