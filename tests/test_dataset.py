@@ -10,6 +10,7 @@ import pytest
 
 from moglow_jax.data import dataset as D
 from moglow_jax.data import features as F
+from moglow_jax.data import sampler as S
 from moglow_jax.data.bvh import forward_kinematics, read_bvh
 
 
@@ -69,7 +70,7 @@ def test_featurised_splits_cache_and_windows_in_the_legacy_features(data_dir, tm
     # Mirroring makes lateral motion and turning zero-mean over the augmented set.
     assert abs(norm.control_mean[0]) < 1e-9 and abs(norm.control_mean[2]) < 1e-9
 
-    sampler = D.WindowSampler.from_clips(aug, norm, window=40, batch_size=8, seed=3)
+    sampler = S.WindowSampler.from_clips(aug, norm, window=40, batch_size=8, seed=3)
     b1, b2 = sampler.batch(5), sampler.batch(5)
     np.testing.assert_array_equal(b1["poses"], b2["poses"])
     assert b1["poses"].shape == (8, 40, 63) and b1["controls"].shape == (8, 40, 3)
@@ -83,7 +84,7 @@ def test_featurised_splits_cache_and_windows_in_the_legacy_features(data_dir, tm
     assert norm.constant.sum() == 2 and np.all(real[:, norm.constant] == 0)
     assert 0.5 < np.std(b1["poses"][..., norm.constant]) < 1.5
     # Shards of a batch partition it.
-    halves = [D.WindowSampler.from_clips(aug, norm, 40, 8, 3, shard=(i, 2)).batch(5)["poses"] for i in range(2)]
+    halves = [S.WindowSampler.from_clips(aug, norm, 40, 8, 3, shard=(i, 2)).batch(5)["poses"] for i in range(2)]
     np.testing.assert_array_equal(np.concatenate(halves), b1["poses"])
 
     # Dropping the constants: the model sees the 61 varying features, unposes restores the constants exactly.
@@ -96,7 +97,7 @@ def test_featurised_splits_cache_and_windows_in_the_legacy_features(data_dir, tm
     jittered = norm.jitter(norm.poses(x[:50]), np.random.default_rng(0))
     assert np.abs(jittered[:, norm.constant]).min() > 0
     np.testing.assert_allclose(norm.unposes(jittered), x[:50], atol=1e-12)
-    windows = D.WindowSampler.from_clips(aug, drop, window=40, batch_size=8, seed=3).batch(5)["poses"]
+    windows = S.WindowSampler.from_clips(aug, drop, window=40, batch_size=8, seed=3).batch(5)["poses"]
     np.testing.assert_array_equal(windows, b1["poses"][..., varying])  # and no jitter anywhere
 
 
@@ -112,7 +113,7 @@ def test_contacts_are_cached_dequantised_in_windows_and_read_back(data_dir, tmp_
     aug = D.augment(clips)
     norm = D.Normaliser.from_dict(D.Normaliser.fit(aug).to_dict())
     assert norm.num_contacts == 4 and not norm.constant.any() and norm.feature_dim == 67
-    sampler = D.WindowSampler.from_clips(aug, norm, window=40, batch_size=64, seed=3)
+    sampler = S.WindowSampler.from_clips(aug, norm, window=40, batch_size=64, seed=3)
     batch = sampler.batch(5)["poses"]
     assert batch.shape == (64, 40, 67)
     raw = norm.unposes(batch)
@@ -133,7 +134,7 @@ def test_sampler_memory_grows_with_frames_not_windows(data_dir, tmp_path, monkey
     norm = D.Normaliser.fit(clips)
     frames = sum(c.features.num_frames for c in clips)
     tracemalloc.start()
-    sampler = D.WindowSampler.from_clips(clips, norm, window=80, batch_size=4)
+    sampler = S.WindowSampler.from_clips(clips, norm, window=80, batch_size=4)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     materialised = sampler.num_windows * 80 * 66 * 4
@@ -152,9 +153,9 @@ def test_windows_past_a_clips_end_are_padded_and_masked(data_dir, tmp_path, monk
     lengths = np.array([c.features.num_frames for c in clips])
     window, need = 80, 30
     assert lengths.min() >= need and (lengths < window).sum() == 4  # most runs are shorter than a window
-    whole = D.WindowSampler.from_clips(clips, norm, window, batch_size=8, seed=3)
+    whole = S.WindowSampler.from_clips(clips, norm, window, batch_size=8, seed=3)
     assert whole.num_windows == np.maximum(lengths - window + 1, 0).sum() and "frame_mask" not in whole.batch(0)
-    padded = D.WindowSampler.from_clips(clips, norm, window, batch_size=64, seed=3, min_real_frames=need)
+    padded = S.WindowSampler.from_clips(clips, norm, window, batch_size=64, seed=3, min_real_frames=need)
     assert padded.num_windows == (lengths - need + 1).sum()
     batch = padded.batch(2)
     mask = batch["frame_mask"]
@@ -173,14 +174,14 @@ def test_windows_past_a_clips_end_are_padded_and_masked(data_dir, tmp_path, monk
         np.testing.assert_array_equal(batch["poses"][row, n:][:, joints],
                                       np.repeat(batch["poses"][row, n - 1 : n][:, joints], window - n, 0))
         np.testing.assert_array_equal(batch["controls"][row, n:], np.repeat(batch["controls"][row, n - 1 : n], window - n, 0))
-    same = D.WindowSampler.from_clips(clips, norm, window, batch_size=8, seed=3, min_real_frames=window)
+    same = S.WindowSampler.from_clips(clips, norm, window, batch_size=8, seed=3, min_real_frames=window)
     np.testing.assert_array_equal(same.starts, whole.starts)
     np.testing.assert_array_equal(same.batch(4)["poses"], whole.batch(4)["poses"])
     assert np.all(same.batch(4)["frame_mask"] == 1)
     with pytest.raises(ValueError, match="min_real_frames must be between 1 and the window's 80 frames"):
-        D.WindowSampler.from_clips(clips, norm, window, 8, min_real_frames=0)
+        S.WindowSampler.from_clips(clips, norm, window, 8, min_real_frames=0)
     # The ends of every clip masked as well: the same windows, 0 on the first and last 12 frames of each clip.
-    ends = D.WindowSampler.from_clips(clips, norm, window, batch_size=64, seed=3, min_real_frames=need, end_frames=12)
+    ends = S.WindowSampler.from_clips(clips, norm, window, batch_size=64, seed=3, min_real_frames=need, end_frames=12)
     np.testing.assert_array_equal(ends.batch(2)["poses"], batch["poses"])
     for k, n in enumerate(lengths):
         m = ends.frame_mask[offsets[k] : offsets[k] + n + window - need]

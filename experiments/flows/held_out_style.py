@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from moglow_jax.data import dataset as D
+from moglow_jax.data import sampler as S
 from moglow_jax.evaluation.evaluate import NLL_FRAMES
 from moglow_jax.evaluation.likelihood import evaluate_windows
 from moglow_jax.models import registry
@@ -48,7 +49,7 @@ def main(argv=None) -> int:
         row = {"run": Path(run).name, "transformer": cfg.model.transformer, "base": cfg.model.base,
                "base_df": cfg.model.base_df}
         for name, group in (("held_out", held), ("trained_styles", seen)):
-            windows = D.all_windows(D.load_clips(group, cfg.features), normaliser, frames)
+            windows = S.all_windows(D.load_clips(group, cfg.features), normaliser, frames)
             row[f"nll_{name}"] = evaluate_windows(cfg, params, windows)
             row[f"windows_{name}"] = int(len(windows["poses"]))
         row["gap"] = row["nll_held_out"] - row["nll_trained_styles"]

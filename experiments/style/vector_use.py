@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from moglow_jax.data import dataset as D
+from moglow_jax.data import sampler as S
 from moglow_jax.evaluation.evaluate import NLL_FRAMES
 from moglow_jax.evaluation.likelihood import evaluate_windows, make_eval
 from moglow_jax.evaluation.style_eval import is_style_conditioned
@@ -41,7 +42,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"vector_use: {args.run} is not style-conditioned (train with --set condition_on_style=true)")
     frames = registry.spec(cfg.model_type).context_frames(cfg.model) + NLL_FRAMES
     clips = [c for c in D.load_split(args.split, args.data, cfg.features) if c.style in D.STYLES]
-    windows = D.all_windows(clips, normaliser, frames)
+    windows = S.all_windows(clips, normaliser, frames)
     eval_fn = make_eval(cfg)
     nll = np.full((len(D.STYLES), len(D.STYLES)), np.nan)
     counts = []

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..data import dataset as D
 from ..data import folders
+from ..data import sampler as S
 from ..data.features import Skeleton, place_poses
 from ..models import registry
 from ..runs.run_dir import Run, load_params
@@ -158,7 +159,7 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         name = f"{cfg.model_type} ({run.name})"
         spec = registry.spec(cfg.model_type)
         row = {}
-        windows = D.all_windows(clips, normaliser, context + NLL_FRAMES)
+        windows = S.all_windows(clips, normaliser, context + NLL_FRAMES)
         if spec.eval_nll is not None:
             skip = context - spec.context_frames(cfg.model)  # every model scores the same last NLL_FRAMES frames
             windows = {k: (v[:, skip:] if k in ("poses", "controls") else v) for k, v in windows.items()}

@@ -207,7 +207,7 @@ def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout
         flow=None, base=None, frame_mask=None) -> Array:
     """Mean negative log-likelihood in nats per dimension (the training loss).
 
-    ``frame_mask`` ``(batch, N)`` over the window's frames (:class:`moglow_jax.data.dataset.WindowSampler`): 1 on
+    ``frame_mask`` ``(batch, N)`` over the window's frames (:class:`moglow_jax.data.sampler.WindowSampler`): 1 on
     real frames, 0 on padding after them. A predicted frame counts when every frame its conditioning reads is real
     (its own, and the ``lookahead`` after it); the mean is over those. The conditioners are causal, so this is the
     NLL of the window cut where its padding starts."""

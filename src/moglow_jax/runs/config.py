@@ -39,7 +39,7 @@ class TrainConfig:
     #: 0: every training window lies inside one clip, so clips shorter than ``tau + window_frames`` frames are left
     #: out (at 10 + 70 frames, 218 of the capture's 255 training runs, every run of five of its seven styles). N > 0: a
     #: window may run past its clip's end as long as N of its predicted frames are the clip's; the rest is padding,
-    #: left out of the loss (data.dataset.WindowSampler; MoGlow only). Measured in experiments/locomotion/README.md.
+    #: left out of the loss (data.sampler.WindowSampler; MoGlow only). Measured in experiments/locomotion/README.md.
     min_window_frames: int = 0
     #: Frames at each end of every training clip left out of the loss (they still condition the frames after them;
     #: MoGlow only): the smoothed root's Gaussian is cut at a clip's ends, so there the root lags the body (at a

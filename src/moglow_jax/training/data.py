@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from ..data import dataset as D
+from ..data import sampler as S
 from ..data.starts import style_starts, walking_start
 from ..models import registry
 from ..models.foot_carry import FootCarry
@@ -49,9 +50,9 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     window = cfg.window_frames + spec.context_frames(cfg.model)
     shard = (jax.process_index(), jax.process_count())
     min_real = spec.context_frames(cfg.model) + cfg.min_window_frames if cfg.min_window_frames else None
-    sampler = D.WindowSampler.from_clips(train, normaliser, window, cfg.batch_size, cfg.seed, shard, min_real,
+    sampler = S.WindowSampler.from_clips(train, normaliser, window, cfg.batch_size, cfg.seed, shard, min_real,
                                          cfg.clip_end_frames)
-    val_windows = D.all_windows(val, normaliser, window)
+    val_windows = S.all_windows(val, normaliser, window)
     n = min(cfg.val_windows, len(val_windows["poses"]))
     val_windows = {k: v[:n] for k, v in val_windows.items()}
     return sampler, val_windows, normaliser, start, cfg
