@@ -37,7 +37,7 @@ class WindowSampler:
     seed: int = 0
     shard: tuple[int, int] = (0, 1)  # (index, count): each process takes its slice of every batch
     normaliser: Normaliser | None = None
-    frame_mask: np.ndarray | None = None  # (total_frames,) float32: 1 on a clip's frames, 0 on the padding after it
+    frame_mask: np.ndarray | None = None  # (total_frames,) float32: 1 where a frame counts in the loss, else 0
     _index: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
