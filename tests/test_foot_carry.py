@@ -135,6 +135,12 @@ def test_carry_config_round_trips_and_bad_layouts_are_named(real):
     assert build_config("demo").foot_carry_weight == "either" and build_config("cpu").foot_carry_weight == "either"
     assert build_config("demo", ["foot_carry=false"]).foot_carry_weight == "previous"  # as saved before the setting
     assert build_config("demo").foot_carry_contact == "level" and build_config("cpu").foot_carry_contact == "level"
+    # The cpu preset trains on every clip, the clips' ends out of the loss; the demo keeps whole windows.
+    cpu, demo = build_config("cpu"), build_config("demo")
+    assert (cpu.min_window_frames, cpu.clip_end_frames, cpu.steps) == (30, 12, 1500)
+    assert (demo.min_window_frames, demo.clip_end_frames) == (0, 0)
+    lstm = build_config("cpu", model_type="lstm_gauss")  # the presets' padded windows are MoGlow's
+    assert (lstm.min_window_frames, lstm.clip_end_frames) == (0, 0)
     assert build_config("demo", ["foot_carry=false"]).foot_carry_contact == "clipped"
     assert not build_config("cpu", model_type="lstm_gauss").foot_carry
     assert not build_config("demo", ["foot_contacts=false"]).foot_carry

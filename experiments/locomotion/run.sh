@@ -3,7 +3,7 @@
 # choose MoGlow's sampling temperature on the validation split, then evaluate every model (and the real data)
 # on the test split at that temperature and at 1.0.
 #
-#   experiments/locomotion/run.sh                         # the recipe: MoGlow `cpu` (6,000 steps), baselines `small`
+#   experiments/locomotion/run.sh                         # the recipe: MoGlow `cpu`, baselines `small`
 #   PRESET=paper BASELINE_PRESET=paper experiments/locomotion/run.sh   # the paper's sizes, for a GPU
 #   STEPS=1200 experiments/locomotion/run.sh              # a shorter run (the README says which was used)
 set -euo pipefail

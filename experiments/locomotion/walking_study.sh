@@ -4,9 +4,10 @@
 #   experiments/locomotion/walking_study.sh main    # the `cpu` recipe with the carry weighted by the previous contact, to STEPS (default 15,000)
 #   experiments/locomotion/walking_study.sh main-no-carry    # the same without the foot carry (the recipe before it)
 #   experiments/locomotion/walking_study.sh main-either    # the `cpu` recipe with the contact read clipped (before `level`), to STEPS (default 4,500)
-#   experiments/locomotion/walking_study.sh main-level    # the `cpu` recipe as it is now (the contact read against its level), to STEPS (default 4,500)
+#   experiments/locomotion/walking_study.sh main-level    # the `cpu` recipe with whole windows (the contact read against its level), to STEPS (default 4,500)
 #   experiments/locomotion/walking_study.sh main-pad    # the same, trained on the clips shorter than a window too (min_window_frames=30)
-#   experiments/locomotion/walking_study.sh main-pad-ends    # and the 12 frames at each end of every clip left out of the loss
+#   experiments/locomotion/walking_study.sh main-pad-ends    # and the 12 frames at each end of every clip left out of the loss: the `cpu` preset
+#                                                            # as it is now, to STEPS (default 4,500; the preset keeps its 1,500-step checkpoint)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -29,11 +30,11 @@ train() {  # preset, name, then --set arguments
       --set checkpoint_every=500 --set keep_checkpoints=100 "$@" "${resume[@]}"
 }
 case "${1:-rows}" in
-  main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" --set foot_carry_weight=previous ;;
-  main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false ;;
-  main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=clipped ;;
-  main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level ;;
-  main-pad) train cpu main-pad --set steps="${STEPS:-4500}" --set min_window_frames=30 ;;
+  main) train cpu main-carry_acceleration --set steps="${STEPS:-15000}" --set foot_carry_weight=previous --set min_window_frames=0 --set clip_end_frames=0 ;;
+  main-no-carry) train cpu main --set steps="${STEPS:-15000}" --set foot_carry=false --set min_window_frames=0 --set clip_end_frames=0 ;;
+  main-either) train cpu main-carry_either --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=clipped --set min_window_frames=0 --set clip_end_frames=0 ;;
+  main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level --set min_window_frames=0 --set clip_end_frames=0 ;;
+  main-pad) train cpu main-pad --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=0 ;;
   main-pad-ends) train cpu main-pad_ends --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=12 ;;
   rows)
     P="${ROW_PRESET:-demo}"

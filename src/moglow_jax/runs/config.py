@@ -158,9 +158,11 @@ TRAIN_PRESETS = {
     # The LSTM recipe at CPU sizes (4,500 steps); wall times are in experiments/locomotion/README.md.
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
-    # dropout): 4,500 steps, well under the 2-hour budget (wall times in experiments/locomotion/README.md).
-    "cpu": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True,
-                foot_carry_swing="acceleration", foot_carry_weight="either", foot_carry_contact="level"),
+    # dropout, the foot carry, every clip trained on with its ends out of the loss): 1,500 steps, the checkpoint
+    # chosen on the validation paths (wall times and the choice in experiments/locomotion/README.md).
+    "cpu": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True,
+                foot_carry_swing="acceleration", foot_carry_weight="either", foot_carry_contact="level",
+                min_window_frames=30, clip_end_frames=12),
     # The main job's preset: a few minutes on a 2-core CPU.
     "demo": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=2e-3, warmup=200, floor_lr=1e-4,
                  checkpoint_every=500, val_every=500, val_windows=128, foot_carry=True, foot_carry_weight="either",
@@ -283,6 +285,10 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor,
                         cfg.foot_carry_contact)
+    if not registry.spec(cfg.model_type).masks_frames:  # the presets' padded windows are MoGlow's
+        for key in ("min_window_frames", "clip_end_frames"):
+            if key not in dict(pairs):
+                cfg = replace(cfg, **{key: 0})
     if not 0 <= cfg.min_window_frames <= cfg.window_frames:
         raise ValueError(f"min_window_frames must be between 0 (whole windows) and window_frames={cfg.window_frames}, "
                          f"got {cfg.min_window_frames}")
