@@ -24,7 +24,8 @@ A :class:`ModelSpec` gives:
 configuration and number of frames, whatever the temperature, controls or starting poses.
 
 ``batch`` is a dict with ``poses (B, N, D)``, ``controls (B, N, C)`` and optionally ``global_cond (B, G)`` and
-``frame_mask (B, N)`` (1 on a clip's frames, 0 on the padding after them; only for a spec with ``masks_frames``).
+``frame_mask (B, N)`` (1 on the frames that count, 0 on padding after a clip's end or on a clip's ends; only for a
+spec with ``counted_frames``).
 """
 
 from __future__ import annotations
@@ -55,12 +56,18 @@ class ModelSpec:
     sample_long: Callable | None = None
     #: Parameters in an older layout (saved by an earlier version) to the current one; current ones unchanged.
     upgrade_params: Callable = lambda params: params
-    #: Whether ``loss`` leaves out the frames a batch's ``frame_mask`` marks as padding.
-    masks_frames: bool = False
+    #: ``counted_frames(cfg, frame_mask)``: the predicted frames ``(B, T)`` whose terms ``loss`` averages when a batch
+    #: has a ``frame_mask``; None for a model whose loss cannot leave frames out.
+    counted_frames: Callable | None = None
 
     @property
     def autoregressive(self) -> bool:
         return self.rollout is not None
+
+    @property
+    def masks_frames(self) -> bool:
+        """Whether ``loss`` leaves out the frames a batch's ``frame_mask`` marks (padding, a clip's ends)."""
+        return self.counted_frames is not None
 
 
 def _dropout_noise(cfg, key, batch, frames):
@@ -83,7 +90,7 @@ _MOGLOW = ModelSpec(
     noise=_dropout_noise,
     rollout=moglow.sample,
     upgrade_params=moglow.upgrade_params,
-    masks_frames=True,
+    counted_frames=moglow.counted_frames,
 )
 
 _FIXED = ModelSpec(

@@ -57,9 +57,9 @@ def make_train_step(cfg: TrainConfig, optimizer, mesh=None):
     def local_loss_and_grad(params, batch, noise):
         loss, grads = jax.value_and_grad(lambda p: spec.loss(cfg.model, p, batch, noise))(params)
         if mesh is not None and "frame_mask" in batch:
-            # Each device's loss is the mean over its own counted frames (the predicted frames that are real): weigh
-            # the devices by those counts, so the step equals one device's step over the whole batch.
-            counted = jnp.sum(batch["frame_mask"][:, spec.context_frames(cfg.model) :])
+            # Each device's loss is the mean over its own counted frames: weigh the devices by those counts, so the
+            # step equals one device's step over the whole batch.
+            counted = jnp.sum(spec.counted_frames(cfg.model, batch["frame_mask"]))
             total = jax.lax.psum(counted, "data")
             loss, grads = jax.tree_util.tree_map(lambda a: jax.lax.psum(a * counted, "data") / total, (loss, grads))
         elif mesh is not None:
