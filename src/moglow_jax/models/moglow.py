@@ -209,23 +209,15 @@ def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout
 
     ``frame_mask`` ``(batch, N)`` over the window's frames (:class:`moglow_jax.data.sampler.WindowSampler`): 1 on
     the frames that count, 0 on padding after a clip's end (and on a clip's ends, when they are left out); the mean
-    is over the predicted frames :func:`counted_frames` keeps. The conditioners are causal, so with padding alone
-    this is the NLL of the window cut where its padding starts."""
+    is over the predicted frames :func:`~moglow_jax.models.windows.counted_frames` keeps. The conditioners are
+    causal, so with padding alone this is the NLL of the window cut where its padding starts."""
     ll = frame_log_likelihood(cfg, params, poses, controls, global_cond, dropout_key=dropout_key, pose_keep=pose_keep,
                               flow=flow, base=base)
     if frame_mask is None:
         return -jnp.mean(ll) / cfg.pose_dim
-    counted = counted_frames(cfg, frame_mask).astype(ll.dtype)
+    counted = windows.counted_frames(cfg, frame_mask).astype(ll.dtype)
     return -jnp.sum(ll * counted) / jnp.maximum(jnp.sum(counted), 1.0) / cfg.pose_dim
 
-
-def counted_frames(cfg: MoGlowConfig, frame_mask) -> Array:
-    """``(batch, T)``: 1 for a predicted frame whose own frame and the last frame its conditioning reads (``lookahead``
-    after it) are both 1 in ``frame_mask`` ``(batch, N)``, else 0. Training (:func:`nll`) and the data-parallel step's
-    device weights (``training.steps``) both count these."""
-    mask = jnp.asarray(frame_mask)
-    t = mask.shape[1] - cfg.tau - cfg.lookahead
-    return mask[:, cfg.tau : cfg.tau + t] * mask[:, cfg.tau + cfg.lookahead : cfg.tau + cfg.lookahead + t]
 
 
 def nats_per_dim_to_bits_per_frame(nats_per_dim, pose_dim: int):

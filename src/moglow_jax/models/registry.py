@@ -90,7 +90,7 @@ _MOGLOW = ModelSpec(
     noise=_dropout_noise,
     rollout=moglow.sample,
     upgrade_params=moglow.upgrade_params,
-    counted_frames=moglow.counted_frames,
+    counted_frames=windows.counted_frames,
 )
 
 _FIXED = ModelSpec(

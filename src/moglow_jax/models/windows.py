@@ -194,3 +194,12 @@ def rollout_inputs(cfg, controls, initial_poses, num_frames: int, global_cond, m
     if controls.shape[0] != history.poses.shape[0]:
         raise ValueError(f"{model}: controls batch {controls.shape[0]} != initial_poses batch {history.poses.shape[0]}")
     return history, jnp.swapaxes(controls[:, cfg.tau + cfg.lookahead : need], 0, 1)
+
+
+def counted_frames(cfg, frame_mask):
+    """``(batch, T)``: 1 for a predicted frame whose own frame and the last frame its conditioning reads (``lookahead``
+    after it) are both 1 in ``frame_mask`` ``(batch, N)``, else 0. MoGlow's training loss and the data-parallel
+    step's device weights (``training.steps``) both count these."""
+    mask = jnp.asarray(frame_mask)
+    t = mask.shape[1] - cfg.tau - cfg.lookahead
+    return mask[:, cfg.tau : cfg.tau + t] * mask[:, cfg.tau + cfg.lookahead : cfg.tau + cfg.lookahead + t]
