@@ -136,3 +136,34 @@ def test_legacy_features_are_the_previous_representation(clip):
     hips = old.skeleton.pose_joints.index("Hips")
     assert old.contacts is None and old.pose_vectors().shape[1] == 63
     assert np.abs(old.poses[:, hips, [0, 2]]).max() < 1e-9 < np.abs(feats.poses[:, hips, [0, 2]]).max()
+
+
+def test_reflected_ends_keep_a_constant_velocity_track_and_truncated_ends_lag():
+    """Point reflection continues a straight track at constant speed, so its Gaussian changes nothing, at the ends
+    included; the renormalised kernel pulls the ends inward (the first frame ahead, the last behind)."""
+    track = np.stack([np.linspace(0.0, 3.0, 40), np.linspace(1.0, -1.0, 40)], axis=-1)
+    np.testing.assert_allclose(F.smooth_track(track, 4.0, "reflect"), track, atol=1e-12)
+    cut = F.smooth_track(track, 4.0, "truncate")
+    assert cut[0, 0] > track[0, 0] + 0.1 and cut[-1, 0] < track[-1, 0] - 0.1
+    np.testing.assert_allclose(cut[12:-12], track[12:-12], atol=1e-12)  # 3 sigma away from the ends: the same
+    ext = F.reflect_ends(track[:3], 5)  # a pad longer than the clip is cut to F - 1 frames
+    assert ext.shape == (7, 2)
+    np.testing.assert_allclose(ext[:2], 2 * track[:1] - track[2:0:-1], atol=1e-12)
+    with pytest.raises(ValueError, match="root_ends: expected one of reflect, truncate"):
+        F.FeatureSettings(root_ends="mirror")
+
+
+def test_reflected_root_ends_reconstruct_and_keep_the_hips_on_the_root_at_the_ends(clip):
+    """With ``root_ends="reflect"`` the features still reconstruct the motion exactly, the frames 3 sigma away
+    from the ends are those of the truncated smoothing, and at a clip's ends the hips stay near the root (under
+    5 cm, where the truncated root is left 10-40 cm behind or ahead in walks and runs)."""
+    _, world, bvh = clip
+    skeleton = F.Skeleton.from_bvh(bvh)
+    cut = F.featurise(world, skeleton, F.FeatureSettings(root_ends="truncate"))
+    ref = F.featurise(world, skeleton, F.FeatureSettings(root_ends="reflect"))
+    np.testing.assert_allclose(F.reconstruct(ref), world, atol=1e-9)
+    np.testing.assert_allclose(ref.root[12:-12, :2], cut.root[12:-12, :2], atol=1e-9)
+    np.testing.assert_allclose(ref.controls[13:-12], cut.controls[13:-12], atol=1e-9)  # headings: up to 2 pi apart
+    hips = skeleton.pose_joints.index("Hips")
+    ahead = lambda f: np.abs(f.poses[[0, -1], hips, 2]).max()
+    assert ahead(ref) < 0.05 < ahead(cut), (ahead(ref), ahead(cut))

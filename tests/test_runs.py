@@ -98,7 +98,7 @@ def test_a_configuration_saved_before_moglows_control_loads_with_its_own_feature
     """Configurations written before the root was smoothed and the contacts added named the heading's smoothing
     by twice its standard deviation and had no contacts: they load with the features they were trained on."""
     old = build_config("tiny").to_dict()
-    for key in ("heading_sigma_s", "root_sigma_s", "foot_contacts"):
+    for key in ("heading_sigma_s", "root_sigma_s", "foot_contacts", "root_ends"):
         del old[key]
     old.update(heading_smoothing_s=0.25, root_smoothing_s=0.0)
     assert TrainConfig.from_dict(old).features == D.LEGACY_FEATURES
@@ -106,6 +106,15 @@ def test_a_configuration_saved_before_moglows_control_loads_with_its_own_feature
     cfg = TrainConfig.from_dict(old)
     assert (cfg.root_sigma_s, cfg.heading_sigma_s, cfg.foot_contacts) == (0.2, 0.125, False)
     assert TrainConfig.from_dict(build_config("tiny").to_dict()).features == D.FeatureSettings()
+
+
+def test_a_configuration_saved_before_the_reflected_root_ends_loads_with_truncated_ends():
+    old = build_config("tiny", ["root_ends=reflect"]).to_dict()
+    assert TrainConfig.from_dict(old).root_ends == "reflect"
+    del old["root_ends"]
+    assert TrainConfig.from_dict(old).features.root_ends == "truncate"
+    with pytest.raises(ValueError, match="root_ends: expected one of reflect, truncate, got 'cut'"):
+        build_config("tiny", ["root_ends=cut"])
 
 
 def test_feature_settings_and_the_pose_dim_that_follows_them():

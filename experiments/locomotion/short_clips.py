@@ -7,8 +7,9 @@
   speed (m/s) of the frames of all clips and of the usable ones.
 - At a clip's ends: the control's ground speed and the hips' forward offset from the root (metres, + ahead) over
   the first and last ``--end-frames`` frames of every clip, against the clip's middle frame, averaged per content.
-  The root is smoothed with a Gaussian cut at the clip's ends (``data.features.gaussian_smooth``), so there it
-  lags the body: the speed drops and the hips run ahead of the root.
+  With ``--root-ends truncate`` the root's Gaussian is cut at the clip's ends, so there it lags the body: the
+  speed drops and the hips run ahead of the root; ``reflect`` extends the track first
+  (``data.features.smooth_track``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from moglow_jax.data import dataset as D
+from moglow_jax.data import features as F
 
 
 def main(argv=None) -> int:
@@ -29,10 +31,12 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=None)
     ap.add_argument("--window", type=int, default=80, help="frames of a whole training window (tau + window_frames)")
     ap.add_argument("--end-frames", type=int, default=12)
+    ap.add_argument("--root-ends", default="truncate", choices=F.ROOT_ENDS)
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
-    clips = D.load_split(a.split, a.data)
-    out = {"command": " ".join(sys.argv), "split": a.split, "window": a.window, "contents": {}, "run_styles": {},
+    clips = D.load_split(a.split, a.data, F.FeatureSettings(root_ends=a.root_ends))
+    out = {"command": " ".join(sys.argv), "split": a.split, "window": a.window, "root_ends": a.root_ends,
+           "contents": {}, "run_styles": {},
            "ends": {}}
     k = a.end_frames
     for content in D.CONTENTS:

@@ -8,6 +8,8 @@
 #   experiments/locomotion/walking_study.sh main-pad    # the same, trained on the clips shorter than a window too (min_window_frames=30)
 #   experiments/locomotion/walking_study.sh main-pad-ends    # and the 12 frames at each end of every clip left out of the loss: the `cpu` preset
 #                                                            # as it is now, to STEPS (default 4,500; the preset keeps its 1,500-step checkpoint)
+#   experiments/locomotion/walking_study.sh main-pad-reflect    # every clip, every frame in the loss, the root's ends extended by
+#                                                               # point reflection (root_ends=reflect), to STEPS (default 3,000)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -36,6 +38,7 @@ case "${1:-rows}" in
   main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level --set min_window_frames=0 --set clip_end_frames=0 ;;
   main-pad) train cpu main-pad --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=0 ;;
   main-pad-ends) train cpu main-pad_ends --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=12 ;;
+  main-pad-reflect) train cpu main-pad_reflect --set steps="${STEPS:-3000}" --set min_window_frames=30 --set clip_end_frames=0 --set root_ends=reflect ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -58,6 +61,8 @@ case "${1:-rows}" in
       [planted_half]="--set foot_carry_planted_factor=0.5"
       [planted_double]="--set foot_carry_planted_factor=2"
       [contact_level]="--set foot_carry_contact=level"
+      [reflect]="--set root_ends=reflect"
+      [pad_reflect]="--set min_window_frames=30 --set root_ends=reflect"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do
@@ -66,5 +71,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|main-pad-ends|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|main-pad-ends|main-pad-reflect|rows" >&2; exit 2 ;;
 esac

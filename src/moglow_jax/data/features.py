@@ -8,7 +8,9 @@ Conventions (written down because everything downstream depends on them):
   horizontal perpendicular of the left-minus-right hip vector, ``forward = across × up = (-a_z, 0, a_x)``, smoothed
   with a Gaussian of standard deviation ``heading_sigma_s`` seconds (0.2 s); ``theta = atan2(forward_x,
   forward_z)``, unwrapped over time. Both are smoothed so that the step-by-step sway and surge of the hips stay
-  in the pose, and the control carries only the path.
+  in the pose, and the control carries only the path. At a clip's ends the tracks are first extended by point
+  reflection (``root_ends="reflect"``, as the synthetic paths are), so the root neither lags nor slows there;
+  runs saved before keep the Gaussian renormalised over the frames there are (``"truncate"``).
 * Local frame of a root: ``+Z`` is forward, ``+X`` is the character's left, ``+Y`` is up.
   ``world = R_y(theta) @ local + (x, 0, z)`` with ``R_y(theta) = [[cos, 0, sin], [0, 1, 0], [-sin, 0, cos]]``.
 * Pose of frame ``t``: the 21 moving joints in the local frame of root ``t``: ``(frames, 21, 3)``, 63 numbers,
@@ -145,6 +147,32 @@ def gaussian_smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
     return out / weight.reshape((-1,) + (1,) * (x.ndim - 1))
 
 
+def reflect_ends(x: np.ndarray, pad: int) -> np.ndarray:
+    """``x (F, ...)`` extended by ``pad`` frames at each end (at most ``F - 1``) by point reflection about its first and
+    last frames, ``x[-k] = 2 x[0] - x[k]``: a track at constant velocity goes on as it was, so a Gaussian over
+    the extension neither lags nor slows at the ends. ``(F + 2 pad, ...)``."""
+    pad = min(pad, len(x) - 1)
+    if pad < 1:
+        return x.copy()
+    return np.concatenate([2 * x[:1] - x[pad:0:-1], x, 2 * x[-1:] - x[-2 : -pad - 2 : -1]])
+
+
+#: How the root's Gaussians treat a clip's ends (FeatureSettings.root_ends).
+ROOT_ENDS = ("reflect", "truncate")
+
+
+def smooth_track(x: np.ndarray, sigma_frames: float, ends: str = "reflect") -> np.ndarray:
+    """:func:`gaussian_smooth` along axis 0, the ends first extended by :func:`reflect_ends` (``"reflect"``) or
+    the kernel renormalised over the frames there are (``"truncate"``: near an end the mean leans inward, so a
+    moving track lags and slows there)."""
+    if ends not in ROOT_ENDS:
+        raise ValueError(f"root_ends: expected one of {', '.join(ROOT_ENDS)}, got {ends!r}")
+    if ends == "truncate" or sigma_frames <= 0:
+        return gaussian_smooth(x, sigma_frames)
+    pad = max(0, min(len(x) - 1, int(np.ceil(3 * sigma_frames))))
+    return gaussian_smooth(reflect_ends(x, pad), sigma_frames)[pad : pad + len(x)]
+
+
 def controls_from_root(root: np.ndarray) -> np.ndarray:
     """Per-frame controls ``(lateral, forward, dtheta)`` from a root trajectory ``(F, 3)`` (see module doc)."""
     f = root.shape[0]
@@ -186,31 +214,37 @@ def world_positions(bvh: BVH, skeleton: Skeleton, fps: float | None = None) -> n
 @dataclass(frozen=True)
 class FeatureSettings:
     """How clips become features: frame rate, the root's smoothing (Gaussian standard deviations in seconds; 0
-    keeps the raw hips' projection or heading) and whether the foot contacts are part of the pose."""
+    keeps the raw hips' projection or heading), how they treat a clip's ends (:data:`ROOT_ENDS`, :func:`smooth_track`)
+    and whether the foot contacts are part of the pose."""
 
     fps: float = 20.0
     heading_sigma_s: float = 0.2
     root_sigma_s: float = 0.2
     contacts: bool = True
+    root_ends: str = "truncate"
+
+    def __post_init__(self):
+        if self.root_ends not in ROOT_ENDS:
+            raise ValueError(f"root_ends: expected one of {', '.join(ROOT_ENDS)}, got {self.root_ends!r}")
 
 
 #: MoGlow's features (the default everywhere).
 DEFAULT_FEATURES = FeatureSettings()
 #: The features of runs saved before the root's ground track was smoothed and contacts were added.
-LEGACY_FEATURES = FeatureSettings(20.0, heading_sigma_s=0.125, root_sigma_s=0.0, contacts=False)
+LEGACY_FEATURES = FeatureSettings(20.0, heading_sigma_s=0.125, root_sigma_s=0.0, contacts=False, root_ends="truncate")
 
 
 def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, heading_sigma_s: float = 0.2,
-                    root_sigma_s: float = 0.2) -> np.ndarray:
+                    root_sigma_s: float = 0.2, ends: str = "reflect") -> np.ndarray:
     """``(F, 3)``: root x, z (metres) and heading (radians), each smoothed with a Gaussian of the given standard
-    deviation in seconds (see the module doc)."""
+    deviation in seconds, the clip's ends treated as ``ends`` says (:func:`smooth_track`; see the module doc)."""
     names = skeleton.pose_joints
     hips = world[:, names.index(skeleton.hips)].copy()
     if root_sigma_s > 0:
-        hips[:, [0, 2]] = gaussian_smooth(hips[:, [0, 2]], root_sigma_s * fps)
+        hips[:, [0, 2]] = smooth_track(hips[:, [0, 2]], root_sigma_s * fps, ends)
     across = world[:, names.index(skeleton.left_hip)] - world[:, names.index(skeleton.right_hip)]
     forward = np.stack([-across[:, 2], across[:, 0]], axis=-1)  # (x, z) of across × up
-    forward = gaussian_smooth(forward, heading_sigma_s * fps)
+    forward = smooth_track(forward, heading_sigma_s * fps, ends)
     theta = np.unwrap(np.arctan2(forward[:, 0], forward[:, 1]))
     return np.stack([hips[:, 0], hips[:, 2], theta], axis=-1)
 
@@ -218,7 +252,7 @@ def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, heading_s
 def featurise(world: np.ndarray, skeleton: Skeleton, settings: FeatureSettings = FeatureSettings()) -> Features:
     """Features from world joint positions ``(F, J, 3)`` in metres at ``settings.fps``."""
     fps = settings.fps
-    root = root_trajectory(world, skeleton, fps, settings.heading_sigma_s, settings.root_sigma_s)
+    root = root_trajectory(world, skeleton, fps, settings.heading_sigma_s, settings.root_sigma_s, settings.root_ends)
     offset = world - np.stack([root[:, 0], np.zeros(len(root)), root[:, 1]], axis=-1)[:, None, :]
     local = np.einsum("fba,fjb->fja", rot_y(root[:, 2]), offset)
     contacts = foot_contacts(world, skeleton, fps) if settings.contacts else None

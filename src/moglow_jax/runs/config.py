@@ -42,8 +42,9 @@ class TrainConfig:
     #: left out of the loss (data.sampler.WindowSampler; MoGlow only). Measured in experiments/locomotion/README.md.
     min_window_frames: int = 0
     #: Frames at each end of every training clip left out of the loss (they still condition the frames after them;
-    #: MoGlow only): the smoothed root's Gaussian is cut at a clip's ends, so there the root lags the body (at a
-    #: run's last frame by about 0.37 m, its speed 1.1 m/s against 2.8). 12 frames is the Gaussian's 3 sigma at 20 fps.
+    #: MoGlow only): with ``root_ends="truncate"`` the smoothed root's Gaussian is cut at a clip's ends, so there the
+    #: root lags the body (at a run's last frame by about 0.37 m, its speed 1.1 m/s against 2.8). 12 frames is the
+    #: Gaussian's 3 sigma at 20 fps.
     clip_end_frames: int = 0
     peak_lr: float = 1e-3
     warmup: int = 1000
@@ -57,6 +58,10 @@ class TrainConfig:
     #: oscillate with the gait (data.features.root_trajectory).
     heading_sigma_s: float = 0.2
     root_sigma_s: float = 0.2
+    #: How those Gaussians treat a clip's ends (data.features.smooth_track): "reflect" extends the tracks by point
+    #: reflection first, as the synthetic paths are, so the root neither lags nor slows there; "truncate" (runs saved
+    #: before) renormalises the kernel over the frames there are. Measured in experiments/locomotion/README.md.
+    root_ends: str = "truncate"
     #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
     foot_contacts: bool = True
     #: MoGlow only: each foot joint in contact is drawn toward where it stood in the world in the previous frame
@@ -122,7 +127,7 @@ class TrainConfig:
         """The :class:`~moglow_jax.data.features.FeatureSettings` this run's data are made with."""
         from ..data.features import FeatureSettings
 
-        return FeatureSettings(self.fps, self.heading_sigma_s, self.root_sigma_s, self.foot_contacts)
+        return FeatureSettings(self.fps, self.heading_sigma_s, self.root_sigma_s, self.foot_contacts, self.root_ends)
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
@@ -135,6 +140,7 @@ class TrainConfig:
         if "heading_sigma_s" in d and "root_sigma_s" not in d:
             d["root_sigma_s"] = 0.0
         d.setdefault("foot_contacts", False)
+        d.setdefault("root_ends", "truncate")
         model_cls = registry.config_class(d.get("model_type", "moglow"))
         model = {RENAMED_MODEL_KEYS.get(k, k): v for k, v in d.get("model", {}).items() if k not in REMOVED_MODEL_KEYS}
         # Settings added since a run was saved take the value the run was trained with, not today's default.
@@ -303,4 +309,5 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)
+    cfg.features  # noqa: B018  (names an unknown root_ends)
     return cfg

@@ -18,7 +18,7 @@ import csv
 
 import numpy as np
 
-from ..data.features import controls_from_root, gaussian_smooth
+from ..data.features import controls_from_root, gaussian_smooth, reflect_ends
 
 
 def _resample_polyline(points: np.ndarray, distances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,7 +133,7 @@ def smooth_root(root: np.ndarray, fps: float, root_sigma_s: float = 0.2, heading
     pad = min(len(root) - 1, int(np.ceil(3 * max(root_sigma_s, heading_sigma_s) * fps)))
     if pad < 1:
         return root.copy()
-    ext = np.concatenate([2 * root[:1] - root[pad:0:-1], root, 2 * root[-1:] - root[-2 : -pad - 2 : -1]])
+    ext = reflect_ends(root, pad)
     out = ext.copy()
     out[:, :2] = gaussian_smooth(ext[:, :2], root_sigma_s * fps)
     out[:, 2] = gaussian_smooth(ext[:, 2], heading_sigma_s * fps)
