@@ -149,6 +149,12 @@ def test_reflected_ends_keep_a_constant_velocity_track_and_truncated_ends_lag():
     ext = F.reflect_ends(track[:3], 5)  # a pad longer than the clip is cut to F - 1 frames
     assert ext.shape == (7, 2)
     np.testing.assert_allclose(ext[:2], 2 * track[:1] - track[2:0:-1], atol=1e-12)
+    # About the trend: a sway about a straight line is mirrored about the line, not about its last sample.
+    sway = track + 0.02 * np.sin(np.arange(40) * 2 * np.pi / 10)[:, None]
+    trend = F.reflect_ends(sway, 10, about_trend=True)
+    np.testing.assert_allclose(F.reflect_ends(track, 10, about_trend=True), F.reflect_ends(track, 10), atol=1e-12)
+    fitted = np.polyfit(np.arange(11), sway[:11], 1)[1]  # the line through the first 11 frames, at frame 0
+    np.testing.assert_allclose(trend[:10], 2 * fitted - sway[10:0:-1], atol=1e-12)
     with pytest.raises(ValueError, match="root_ends: expected one of reflect, truncate"):
         F.FeatureSettings(root_ends="mirror")
 

@@ -3,8 +3,10 @@
     python experiments/locomotion/end_nll.py --runs ~/runs/walking/demo-base ~/runs/walking/demo-pad_ends \
         --split val --out experiments/locomotion/results/end_nll_val_demo.json
 
-A clip's smoothed root lags its body near the clip's ends (the Gaussian is cut there; ``clip_end_frames`` in the
-run configuration), so a run trained without those frames scores them worse. Every clip of the split long enough
+With ``root_ends="truncate"`` a clip's smoothed root lags its body near the clip's ends (the Gaussian is cut
+there; ``clip_end_frames`` in the run configuration), so a run trained without those frames scores them worse.
+Each run is scored on its own features, so two runs with different ``root_ends`` score the same interior frames
+and differently made ends. Every clip of the split long enough
 for a window (``tau`` + 70 frames) is cut into windows that cover it (the last one ending at the clip's last
 frame); each scored frame counts once, as ``ends`` (within ``--end-frames`` of the clip's first or last frame) or
 ``interior``. Prints and writes the mean NLL (nats per dimension) of each, and of all frames.

@@ -8,9 +8,9 @@ Conventions (written down because everything downstream depends on them):
   horizontal perpendicular of the left-minus-right hip vector, ``forward = across × up = (-a_z, 0, a_x)``, smoothed
   with a Gaussian of standard deviation ``heading_sigma_s`` seconds (0.2 s); ``theta = atan2(forward_x,
   forward_z)``, unwrapped over time. Both are smoothed so that the step-by-step sway and surge of the hips stay
-  in the pose, and the control carries only the path. At a clip's ends the tracks are first extended by point
-  reflection (``root_ends="reflect"``, as the synthetic paths are), so the root neither lags nor slows there;
-  runs saved before keep the Gaussian renormalised over the frames there are (``"truncate"``).
+  in the pose, and the control carries only the path. ``root_ends``: at a clip's ends the Gaussian is
+  renormalised over the frames there are (``"truncate"``), where the root lags the body, or the tracks are first
+  extended by point reflection about their trend (``"reflect"``), so the root neither lags nor slows there.
 * Local frame of a root: ``+Z`` is forward, ``+X`` is the character's left, ``+Y`` is up.
   ``world = R_y(theta) @ local + (x, 0, z)`` with ``R_y(theta) = [[cos, 0, sin], [0, 1, 0], [-sin, 0, cos]]``.
 * Pose of frame ``t``: the 21 moving joints in the local frame of root ``t``: ``(frames, 21, 3)``, 63 numbers,
@@ -147,14 +147,27 @@ def gaussian_smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
     return out / weight.reshape((-1,) + (1,) * (x.ndim - 1))
 
 
-def reflect_ends(x: np.ndarray, pad: int) -> np.ndarray:
-    """``x (F, ...)`` extended by ``pad`` frames at each end (at most ``F - 1``) by point reflection about its first and
-    last frames, ``x[-k] = 2 x[0] - x[k]``: a track at constant velocity goes on as it was, so a Gaussian over
-    the extension neither lags nor slows at the ends. ``(F + 2 pad, ...)``."""
+def reflect_ends(x: np.ndarray, pad: int, about_trend: bool = False) -> np.ndarray:
+    """``x (F, ...)`` extended by ``pad`` frames at each end (at most ``F - 1``) by point reflection,
+    ``x[-k] = 2 a - x[k]``: a track at constant velocity goes on as it was, so a Gaussian over the extension neither
+    lags nor slows at the ends. ``a`` is the end frame itself, or with ``about_trend`` the value at the end frame
+    of the least-squares line through the ``pad + 1`` frames at that end, so that an oscillation about the trend
+    (the hips' sway about their path) is mirrored about the trend instead of pinned to its last sample.
+    ``(F + 2 pad, ...)``."""
     pad = min(pad, len(x) - 1)
     if pad < 1:
         return x.copy()
-    return np.concatenate([2 * x[:1] - x[pad:0:-1], x, 2 * x[-1:] - x[-2 : -pad - 2 : -1]])
+
+    def anchor(end: np.ndarray) -> np.ndarray:  # end[0] is the end frame, end[k] k frames inward
+        if not about_trend:
+            return end[:1]
+        t = np.arange(len(end), dtype=float)
+        flat = end.reshape(len(end), -1)
+        slope = ((t - t.mean()) @ (flat - flat.mean(0))) / ((t - t.mean()) ** 2).sum()
+        return (flat.mean(0) - slope * t.mean()).reshape((1,) + end.shape[1:])
+
+    first, last = anchor(x[: pad + 1]), anchor(x[::-1][: pad + 1])
+    return np.concatenate([2 * first - x[pad:0:-1], x, 2 * last - x[-2 : -pad - 2 : -1]])
 
 
 #: How the root's Gaussians treat a clip's ends (FeatureSettings.root_ends).
@@ -162,15 +175,16 @@ ROOT_ENDS = ("reflect", "truncate")
 
 
 def smooth_track(x: np.ndarray, sigma_frames: float, ends: str = "reflect") -> np.ndarray:
-    """:func:`gaussian_smooth` along axis 0, the ends first extended by :func:`reflect_ends` (``"reflect"``) or
-    the kernel renormalised over the frames there are (``"truncate"``: near an end the mean leans inward, so a
-    moving track lags and slows there)."""
+    """:func:`gaussian_smooth` along axis 0, the ends first extended by :func:`reflect_ends` about the end's trend
+    (``"reflect"``: the smoothed end keeps the hips' sway about it, as in the middle of a clip) or the kernel
+    renormalised over the frames there are (``"truncate"``: near an end the mean leans inward, so a moving track
+    lags and slows there)."""
     if ends not in ROOT_ENDS:
         raise ValueError(f"root_ends: expected one of {', '.join(ROOT_ENDS)}, got {ends!r}")
     if ends == "truncate" or sigma_frames <= 0:
         return gaussian_smooth(x, sigma_frames)
     pad = max(0, min(len(x) - 1, int(np.ceil(3 * sigma_frames))))
-    return gaussian_smooth(reflect_ends(x, pad), sigma_frames)[pad : pad + len(x)]
+    return gaussian_smooth(reflect_ends(x, pad, about_trend=True), sigma_frames)[pad : pad + len(x)]
 
 
 def controls_from_root(root: np.ndarray) -> np.ndarray:
