@@ -32,7 +32,7 @@ from .features import (
 )
 
 __all__ = ["FeatureSettings", "LEGACY_FEATURES"]  # re-exported: the settings are the dataset's as much as the featuriser's
-FEATURE_VERSION = 2
+FEATURE_VERSION = 3  # 3: root_ends="reflect" reflects about the end frames' trend
 DEFAULT_DATA_DIR = Path("..") / "shared" / "data" / "bandai-locomotion"
 NAME_PATTERN = re.compile(r"dataset-2_(?P<content>[a-z-]+)_(?P<style>[a-z]+)_(?P<take>\d+)\.bvh(\.gz)?$")
 CONTENTS = ("run", "walk", "walk-turn-left", "walk-turn-right")
