@@ -224,3 +224,20 @@ def test_two_folders_with_the_same_names_and_stats_never_share_features(data_dir
     assert not np.allclose(first[0].features.poses, second[0].features.poses)
     fresh = D.load_clips([folders[1] / name], cache=False)
     np.testing.assert_array_equal(second[0].features.poses, fresh[0].features.poses)
+
+
+@pytest.mark.parametrize("drop_constant", [False, True])
+def test_raw_nll_is_the_nll_of_the_unnormalised_features(drop_constant):
+    """A density that is standard normal on the normalised features is, on the raw ones, the Gaussian of the
+    normaliser's mean and standard deviation: its raw NLL per dimension, computed directly, is what
+    ``raw_nll`` makes of the normalised NLL (over the modelled features only)."""
+    rng = np.random.default_rng(0)
+    std = rng.uniform(0.01, 2.0, 6)
+    constant = np.array([False, False, True, False, False, False])
+    norm = D.Normaliser(rng.normal(size=6), std, np.zeros(3), np.ones(3), constant, drop_constant)
+    x = norm.pose_mean + rng.normal(size=(50, 6)) * std
+    z = norm.poses(x)
+    normalised = float(np.mean(0.5 * z**2 + 0.5 * np.log(2 * np.pi)))
+    m = norm.modelled
+    raw = float(np.mean(0.5 * ((x[:, m] - norm.pose_mean[m]) / std[m]) ** 2 + np.log(std[m]) + 0.5 * np.log(2 * np.pi)))
+    np.testing.assert_allclose(norm.raw_nll(normalised), raw, rtol=1e-12)  # kept, a constant feature counts in both

@@ -9,7 +9,8 @@ Each run is scored on its own features, so two runs with different ``root_ends``
 and differently made ends. Every clip of the split long enough
 for a window (``tau`` + 70 frames) is cut into windows that cover it (the last one ending at the clip's last
 frame); each scored frame counts once, as ``ends`` (within ``--end-frames`` of the clip's first or last frame) or
-``interior``. Prints and writes the mean NLL (nats per dimension) of each, and of all frames.
+``interior``. Prints and writes the mean NLL (nats per dimension) of each, and of all frames, of the normalised
+features and (``_raw``) of the raw ones (``Normaliser.raw_nll``).
 """
 
 from __future__ import annotations
@@ -77,6 +78,8 @@ def main(argv=None) -> int:
             sys.exit(f"end_nll: {run} is a {cfg.model_type} model; this scores MoGlow runs")
         row = {"run": run, **frame_nll(cfg, params, normaliser, D.load_split(a.split, a.data, cfg.features),
                                        a.end_frames)}
+        # The same in the raw features' units, which compare between runs whose normalisers differ (root_ends).
+        row.update({f"{k}_raw": normaliser.raw_nll(row[k]) for k in ("nll_ends", "nll_interior", "nll_all")})
         out["rows"].append(row)
         print(json.dumps(row), flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

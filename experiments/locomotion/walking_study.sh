@@ -63,6 +63,7 @@ case "${1:-rows}" in
       [contact_level]="--set foot_carry_contact=level"
       [reflect]="--set root_ends=reflect"
       [pad_reflect]="--set min_window_frames=30 --set root_ends=reflect"
+      [pad_ends_reflect]="--set min_window_frames=30 --set clip_end_frames=12 --set root_ends=reflect"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do

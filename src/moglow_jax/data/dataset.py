@@ -257,6 +257,13 @@ class Normaliser:
         """Boolean mask of the pose features the model sees."""
         return ~self.constant if self.drop_constant else np.ones(len(self.pose_mean), bool)
 
+    def raw_nll(self, nll: float) -> float:
+        """A mean NLL per modelled pose feature of the normalised features (nats per dimension) as the mean NLL of
+        the raw features (metres; the contacts dequantised): plus the mean log standard deviation, the
+        normalisation's log-Jacobian per dimension. Runs whose normalisers differ (other feature settings) compare
+        by this, not by the normalised NLL."""
+        return float(nll + np.log(self.pose_std[self.modelled]).mean())
+
     @property
     def feature_dim(self) -> int:
         """Pose features per frame the model sees (its ``pose_dim``)."""

@@ -3,6 +3,8 @@
 NLL: windows of ``tau + T`` frames (``T = 64``, the fixed-length model's window; ``tau`` from the
 MoGlow-type runs, 10 by default), hop ``T``; autoregressive models are scored on the last ``T`` frames
 given the first ``tau``, the fixed-length model on the last ``T`` frames alone, so all score the same frames.
+``nll_nats_per_dim`` is per dimension of the run's normalised features; ``nll_raw_nats_per_dim`` of the raw
+features (:meth:`Normaliser.raw_nll`), the one to compare between runs made with different feature settings.
 Motion metrics: for every clip, each model generates along the clip's own controls from its first
 ``tau`` real poses (the fixed-length model from the controls alone), ``samples`` times; the same metrics are
 computed on the real clip. The real row's diversity is the spread of real clips with similar controls
@@ -152,7 +154,7 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     parts = [[getattr(c.features, k)[tau:] for c in long_clips] for k in ("poses", "root", "controls")]
     spread = M.similar_control_spread(*parts, place_poses, SPREAD_FRAMES, max(samples, 2))
     table = {"real data": {**motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
-                           "diversity_m": spread["spread_m"], "similar_control_distance": spread["control_distance"],
+                           "nll_raw_nats_per_dim": None, "diversity_m": spread["spread_m"], "similar_control_distance": spread["control_distance"],
                            "frechet_kinetic": None}}
     real_feats = np.stack([M.kinetic_features(w, cfg0.fps) for w in real_worlds])
     for run, cfg, params, normaliser in loaded:
@@ -166,8 +168,9 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
             nll = evaluate_windows(cfg, params, windows)
             row["nll_nats_per_dim"] = nll
             row["bits_per_frame"] = nll * cfg.model.pose_dim / math.log(2)
+            row["nll_raw_nats_per_dim"] = normaliser.raw_nll(nll)
         else:
-            row["nll_nats_per_dim"] = row["bits_per_frame"] = None
+            row["nll_nats_per_dim"] = row["bits_per_frame"] = row["nll_raw_nats_per_dim"] = None
         row["nll_windows"] = int(len(windows["poses"]))
         gen_worlds, gen_contacts, divs, nonfinite = [], [], [], 0
         generated = _generate(cfg, params, normaliser, long_clips, samples, seed, tau, temperature)
@@ -208,7 +211,8 @@ def _report(out_dir: Path, summary: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cols = [("nll_nats_per_dim", "NLL (nats/dim)"), ("bits_per_frame", "bits/frame"), ("skate_fraction", "skating fraction"),
+    cols = [("nll_nats_per_dim", "NLL (nats/dim)"), ("bits_per_frame", "bits/frame"),
+            ("nll_raw_nats_per_dim", "NLL, raw features (nats/dim)"), ("skate_fraction", "skating fraction"),
             ("contact_speed_ms", "contact speed (m/s)"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
             ("frechet_kinetic", "Fréchet kinetic"), ("stance_fraction", "stance fraction"),
             ("skate_fraction_locked", "skating, locked"), ("contact_speed_ms_locked", "contact speed, locked"),
