@@ -154,8 +154,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     parts = [[getattr(c.features, k)[tau:] for c in long_clips] for k in ("poses", "root", "controls")]
     spread = M.similar_control_spread(*parts, place_poses, SPREAD_FRAMES, max(samples, 2))
     table = {"real data": {**motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
-                           "nll_raw_nats_per_dim": None, "diversity_m": spread["spread_m"], "similar_control_distance": spread["control_distance"],
-                           "frechet_kinetic": None}}
+                           "nll_raw_nats_per_dim": None, "diversity_m": spread["spread_m"],
+                           "similar_control_distance": spread["control_distance"], "frechet_kinetic": None}}
     real_feats = np.stack([M.kinetic_features(w, cfg0.fps) for w in real_worlds])
     for run, cfg, params, normaliser in loaded:
         name = f"{cfg.model_type} ({run.name})"
