@@ -8,8 +8,8 @@
 #   experiments/locomotion/walking_study.sh main-pad    # the same, trained on the clips shorter than a window too (min_window_frames=30)
 #   experiments/locomotion/walking_study.sh main-pad-ends    # and the 12 frames at each end of every clip left out of the loss: the `cpu` preset
 #                                                            # as it is now, to STEPS (default 4,500; the preset keeps its 1,500-step checkpoint)
-#   experiments/locomotion/walking_study.sh main-pad-reflect    # every clip, every frame in the loss, the root's ends extended by
-#                                                               # point reflection (root_ends=reflect), to STEPS (default 3,000)
+#   experiments/locomotion/walking_study.sh main-pad-ends-reflect    # the same with the root's tracks extended at a clip's ends by point
+#                                                                    # reflection about their trend (root_ends=reflect), to STEPS (default 1,500)
 #   experiments/locomotion/walking_study.sh rows    # one 1,500-step run per setting of the study table
 #   experiments/locomotion/walking_study.sh rows base lookahead    # only the rows named
 #
@@ -38,7 +38,7 @@ case "${1:-rows}" in
   main-level) train cpu main-carry_level --set steps="${STEPS:-4500}" --set foot_carry_weight=either --set foot_carry_contact=level --set min_window_frames=0 --set clip_end_frames=0 ;;
   main-pad) train cpu main-pad --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=0 ;;
   main-pad-ends) train cpu main-pad_ends --set steps="${STEPS:-4500}" --set min_window_frames=30 --set clip_end_frames=12 ;;
-  main-pad-reflect) train cpu main-pad_reflect --set steps="${STEPS:-3000}" --set min_window_frames=30 --set clip_end_frames=0 --set root_ends=reflect ;;
+  main-pad-ends-reflect) train cpu main-pad_ends_reflect --set steps="${STEPS:-1500}" --set min_window_frames=30 --set clip_end_frames=12 --set root_ends=reflect ;;
   rows)
     P="${ROW_PRESET:-demo}"
     shift
@@ -72,5 +72,5 @@ case "${1:-rows}" in
       train "$P" "$P-$name" --set steps=1500 ${ROW[$name]}
     done
     ;;
-  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|main-pad-ends|main-pad-reflect|rows" >&2; exit 2 ;;
+  *) echo "usage: $0 main|main-no-carry|main-either|main-level|main-pad|main-pad-ends|main-pad-ends-reflect|rows" >&2; exit 2 ;;
 esac
