@@ -46,8 +46,9 @@ def main(argv=None) -> int:
                          "every style from the run's one walk, or from the mean pose; the blend starts from the run's "
                          "one walk (or the mean pose with mean)")
     ap.add_argument("--style-strength", default="1",
-                    help="side by side: each request's strength, one number or one per style (elderly=6,active=1); "
-                         "the blend is asked plainly")
+                    help="side by side: each request's strength, one number or one per style (elderly=6,active=1)")
+    ap.add_argument("--blend-strength", type=float, default=1.0,
+                    help="the strength of every request along the blend (synthesis/styles.strengthen; 1: plainly)")
     args = ap.parse_args(argv)
     strength = style_strengths(args.style_strength)
     import matplotlib
@@ -97,12 +98,13 @@ def main(argv=None) -> int:
     plt.close(fig)
 
     a, b = args.blend
-    rows = [(t, judged(vector, blend_poses)[1]) for t, vector in blend(a, b, args.blend_steps)]
+    rows = [(t, judged(vector, blend_poses, args.blend_strength)[1]) for t, vector in blend(a, b, args.blend_steps)]
     fig, ax = plt.subplots(figsize=(6, 3.4))
     for i, style in enumerate(STYLES):
         ax.plot([t for t, _ in rows], [p[i] for _, p in rows], "o-" if style in (a, b) else "-", label=style,
                 lw=2 if style in (a, b) else 1)
-    ax.set_xlabel(f"share of {b} in the request (the rest {a})")
+    strength_note = f", strength {args.blend_strength:g}" if args.blend_strength != 1 else ""
+    ax.set_xlabel(f"share of {b} in the request (the rest {a}){strength_note}")
     ax.set_ylabel("judge's probability")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7, ncol=2)
@@ -112,6 +114,7 @@ def main(argv=None) -> int:
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {"command": " ".join(["python", *sys.argv]), "commit": commit, "run": args.run, "judge": args.judge,
               "samples": args.samples, "temperature": args.temperature, "style_strength": strength,
+              "blend_strength": args.blend_strength,
               "start_side_by_side": side_start, "start_blend": blend_start, "side_by_side_probabilities": side,
               "blend": {"from": a, "to": b, "rows": [{"share_of_b": t, "probabilities": p.tolist()} for t, p in rows]},
               "styles": list(STYLES)}
