@@ -60,7 +60,8 @@ class TrainConfig:
     root_sigma_s: float = 0.2
     #: How those Gaussians treat a clip's ends (data.features.smooth_track): "reflect" extends the tracks by point
     #: reflection first, as the synthetic paths are, so the root neither lags nor slows there; "truncate" (runs saved
-    #: before) renormalises the kernel over the frames there are. Measured in experiments/locomotion/README.md.
+    #: before, and the default: the gait along drawn paths is better with it) renormalises the kernel over the frames
+    #: there are. Measured in experiments/locomotion/README.md.
     root_ends: str = "truncate"
     #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
     foot_contacts: bool = True
