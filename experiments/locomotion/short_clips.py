@@ -5,6 +5,7 @@
 - Per content (and per style for the runs): the clips, those with at least ``--window`` frames (a whole window:
   ``tau`` + ``window_frames``, 10 + 70 for the presets), the training windows they give, and the median ground
   speed (m/s) of the frames of all clips and of the usable ones.
+- Per content, the share of frames away from the clip's ends (``--end-frames``) slower than ``--standing-speed``.
 - At a clip's ends: the control's ground speed and the hips' forward offset from the root (metres, + ahead) over
   the first and last ``--end-frames`` frames of every clip, against the clip's middle frame, averaged per content.
   With ``--root-ends truncate`` the root's Gaussian is cut at the clip's ends, so there it lags the body: the
@@ -32,6 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, default=80, help="frames of a whole training window (tau + window_frames)")
     ap.add_argument("--end-frames", type=int, default=12)
     ap.add_argument("--root-ends", default="truncate", choices=F.ROOT_ENDS)
+    ap.add_argument("--standing-speed", type=float, default=0.3, help="m/s: slower counts as standing")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     clips = D.load_split(a.split, a.data, F.FeatureSettings(root_ends=a.root_ends))
@@ -51,7 +53,11 @@ def main(argv=None) -> int:
             "usable_frames": int(n[usable].sum()), "windows": int(np.maximum(n - a.window + 1, 0).sum()),
             "median_speed_ms": float(np.median(np.concatenate(speed))),
             "median_speed_ms_usable": float(np.median(np.concatenate([s for s, u in zip(speed, usable) if u])))
-            if usable.any() else None}
+            if usable.any() else None,
+            # Standing: the share of frames more than --end-frames from a clip's ends whose control speed is below
+            # --standing-speed (what a stop-and-go path asks for while it stands).
+            "standing_share": float(np.mean(np.concatenate([s[a.end_frames : len(s) - a.end_frames] < a.standing_speed
+                                                            for s in speed])))}
         if content == "run":
             for style in D.STYLES:
                 m = n[[c.style == style for c in cs]]
