@@ -241,3 +241,26 @@ def test_raw_nll_is_the_nll_of_the_unnormalised_features(drop_constant):
     m = norm.modelled
     raw = float(np.mean(0.5 * ((x[:, m] - norm.pose_mean[m]) / std[m]) ** 2 + np.log(std[m]) + 0.5 * np.log(2 * np.pi)))
     np.testing.assert_allclose(norm.raw_nll(normalised), raw, rtol=1e-12)  # kept, a constant feature counts in both
+
+
+def test_a_normaliser_fitted_without_the_clips_ends_is_the_one_fitted_on_the_trimmed_clips():
+    rng = np.random.default_rng(1)
+    skeleton = F.Skeleton(tuple(f"J{i}" for i in range(2)))
+
+    def clip(frames):
+        feats = F.Features(rng.normal(size=(frames, 2, 3)), np.zeros((frames, 3)), rng.normal(size=(frames, 3)), 20.0,
+                           skeleton, None)
+        return D.Clip(f"c{frames}", "walk", "normal", feats)
+
+    clips = [clip(30), clip(9), clip(45)]
+    trimmed = D.Normaliser.fit(clips, trim_ends=5)
+    # The 9-frame clip has no frame 5 or more from both ends; the others are cut by 5 at each end.
+    cut = [D.Clip(c.name, c.content, c.style, F.Features(c.features.poses[5:-5], c.features.root[5:-5],
+                                                         c.features.controls[5:-5], 20.0, skeleton, None))
+           for c in (clips[0], clips[2])]
+    plain = D.Normaliser.fit(cut)
+    np.testing.assert_allclose(trimmed.pose_std, plain.pose_std, rtol=1e-12)
+    np.testing.assert_allclose(trimmed.control_mean, plain.control_mean, rtol=1e-12, atol=1e-15)
+    assert not np.allclose(D.Normaliser.fit(clips).pose_std, plain.pose_std, rtol=1e-6)
+    with pytest.raises(ValueError, match="no clip is longer than 100 frames"):
+        D.Normaliser.fit(clips, trim_ends=50)

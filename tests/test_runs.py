@@ -108,6 +108,15 @@ def test_a_configuration_saved_before_moglows_control_loads_with_its_own_feature
     assert TrainConfig.from_dict(build_config("tiny").to_dict()).features == D.FeatureSettings()
 
 
+def test_normaliser_frames_is_checked_and_runs_saved_before_it_fit_on_every_frame():
+    old = build_config("tiny", ["normaliser_frames=counted"]).to_dict()
+    assert TrainConfig.from_dict(old).normaliser_frames == "counted"
+    del old["normaliser_frames"]
+    assert TrainConfig.from_dict(old).normaliser_frames == "all"
+    with pytest.raises(ValueError, match="normaliser_frames must be 'all' or 'counted', got 'ends'"):
+        build_config("tiny", ["normaliser_frames=ends"])
+
+
 def test_a_configuration_saved_before_the_reflected_root_ends_loads_with_truncated_ends():
     old = build_config("tiny", ["root_ends=reflect"]).to_dict()
     assert TrainConfig.from_dict(old).root_ends == "reflect"

@@ -64,6 +64,7 @@ case "${1:-rows}" in
       [reflect]="--set root_ends=reflect"
       [pad_reflect]="--set min_window_frames=30 --set root_ends=reflect"
       [pad_ends_reflect]="--set min_window_frames=30 --set clip_end_frames=12 --set root_ends=reflect"
+      [pad_ends_counted_normaliser]="--set min_window_frames=30 --set clip_end_frames=12 --set normaliser_frames=counted"
     )
     names=("$@"); [ ${#names[@]} -eq 0 ] && names=(base no_carry dropout lstm no_contacts previous_control lookahead smoother_control)
     for name in "${names[@]}"; do

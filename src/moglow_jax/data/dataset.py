@@ -233,9 +233,16 @@ class Normaliser:
         self.num_contacts = int(self.num_contacts)
 
     @classmethod
-    def fit(cls, clips: list[Clip], eps: float = 1e-4, drop_constant: bool = False) -> Normaliser:
-        poses = np.concatenate([c.features.pose_vectors() for c in clips])
-        controls = np.concatenate([c.features.controls for c in clips])
+    def fit(cls, clips: list[Clip], eps: float = 1e-4, drop_constant: bool = False, trim_ends: int = 0) -> Normaliser:
+        """Fitted on every frame of ``clips``, or with ``trim_ends`` the frames more than that many from a clip's
+        ends (clips too short for any are left out)."""
+        parts = [(c, slice(trim_ends, c.features.num_frames - trim_ends)) for c in clips]
+        parts = [(c, k) for c, k in parts if k.stop > k.start]
+        if not parts:
+            raise ValueError(f"Normaliser.fit: no clip is longer than {2 * trim_ends} frames (trim_ends={trim_ends})")
+        clips = [c for c, _ in parts]
+        poses = np.concatenate([c.features.pose_vectors()[k] for c, k in parts])
+        controls = np.concatenate([c.features.controls[k] for c, k in parts])
         num_contacts = 0 if clips[0].features.contacts is None else len(CONTACT_JOINTS)
         # Contacts are scored dequantised: their spread includes the noise, so no contact feature is constant.
         std = np.sqrt(poses.var(0) + np.where(np.arange(poses.shape[1]) >= poses.shape[1] - num_contacts,

@@ -46,6 +46,9 @@ class TrainConfig:
     #: root lags the body (at a run's last frame by about 0.37 m, its speed 1.1 m/s against 2.8). 12 frames is the
     #: Gaussian's 3 sigma at 20 fps.
     clip_end_frames: int = 0
+    #: The frames the normaliser is fitted on: "all" (every frame of the training clips) or "counted" (without the
+    #: ``clip_end_frames`` at each end, the frames the loss counts). Measured in experiments/locomotion/README.md.
+    normaliser_frames: str = "all"
     peak_lr: float = 1e-3
     warmup: int = 1000
     floor_lr: float = 1e-4
@@ -307,6 +310,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     if cfg.clip_end_frames and not registry.spec(cfg.model_type).masks_frames:
         raise ValueError(f"clip_end_frames={cfg.clip_end_frames}: {cfg.model_type!r} cannot leave frames out of its "
                          f"loss; use clip_end_frames=0")
+    if cfg.normaliser_frames not in ("all", "counted"):
+        raise ValueError(f"normaliser_frames must be 'all' or 'counted', got {cfg.normaliser_frames!r}")
     if cfg.constant_features not in ("jitter", "drop"):
         raise ValueError(f"constant_features must be 'jitter' or 'drop', got {cfg.constant_features!r}")
     cfg.held_out  # noqa: B018  (names an unknown style)

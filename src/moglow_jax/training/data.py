@@ -38,7 +38,8 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     if start is not None and cfg.condition_on_style:
         start["styles"] = style_starts(train, cfg.model.tau)
     train = D.augment(train, cfg.mirror, cfg.reverse)
-    normaliser = normaliser or D.Normaliser.fit(train, drop_constant=cfg.constant_features == "drop")
+    trim = cfg.clip_end_frames if cfg.normaliser_frames == "counted" else 0
+    normaliser = normaliser or D.Normaliser.fit(train, drop_constant=cfg.constant_features == "drop", trim_ends=trim)
     if normaliser.feature_dim != cfg.model.pose_dim:
         dropped = f" ({int(normaliser.constant.sum())} constant features dropped)" if normaliser.drop_constant else ""
         raise ValueError(f"the data have {normaliser.feature_dim} pose features per frame{dropped} but the model's "
