@@ -174,7 +174,7 @@ def reflect_ends(x: np.ndarray, pad: int, about_trend: bool = False) -> np.ndarr
 ROOT_ENDS = ("reflect", "truncate")
 
 
-def smooth_track(x: np.ndarray, sigma_frames: float, ends: str = "reflect") -> np.ndarray:
+def smooth_track(x: np.ndarray, sigma_frames: float, ends: str = "truncate") -> np.ndarray:
     """:func:`gaussian_smooth` along axis 0, the ends first extended by :func:`reflect_ends` about the end's trend
     (``"reflect"``: the smoothed end keeps the hips' sway about it, as in the middle of a clip) or the kernel
     renormalised over the frames there are (``"truncate"``: near an end the mean leans inward, so a moving track
@@ -249,7 +249,7 @@ LEGACY_FEATURES = FeatureSettings(20.0, heading_sigma_s=0.125, root_sigma_s=0.0,
 
 
 def root_trajectory(world: np.ndarray, skeleton: Skeleton, fps: float, heading_sigma_s: float = 0.2,
-                    root_sigma_s: float = 0.2, ends: str = "reflect") -> np.ndarray:
+                    root_sigma_s: float = 0.2, ends: str = "truncate") -> np.ndarray:
     """``(F, 3)``: root x, z (metres) and heading (radians), each smoothed with a Gaussian of the given standard
     deviation in seconds, the clip's ends treated as ``ends`` says (:func:`smooth_track`; see the module doc)."""
     names = skeleton.pose_joints
