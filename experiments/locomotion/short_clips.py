@@ -38,8 +38,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     clips = D.load_split(a.split, a.data, F.FeatureSettings(root_ends=a.root_ends))
     out = {"command": " ".join(sys.argv), "split": a.split, "window": a.window, "root_ends": a.root_ends,
-           "contents": {}, "run_styles": {},
-           "ends": {}}
+           "contents": {}, "run_styles": {}, "ends": {}}
     k = a.end_frames
     for content in D.CONTENTS:
         cs = [c for c in clips if c.content == content]

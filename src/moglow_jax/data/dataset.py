@@ -240,10 +240,9 @@ class Normaliser:
         parts = [(c, k) for c, k in parts if k.stop > k.start]
         if not parts:
             raise ValueError(f"Normaliser.fit: no clip is longer than {2 * trim_ends} frames (trim_ends={trim_ends})")
-        clips = [c for c, _ in parts]
         poses = np.concatenate([c.features.pose_vectors()[k] for c, k in parts])
         controls = np.concatenate([c.features.controls[k] for c, k in parts])
-        num_contacts = 0 if clips[0].features.contacts is None else len(CONTACT_JOINTS)
+        num_contacts = 0 if parts[0][0].features.contacts is None else len(CONTACT_JOINTS)
         # Contacts are scored dequantised: their spread includes the noise, so no contact feature is constant.
         std = np.sqrt(poses.var(0) + np.where(np.arange(poses.shape[1]) >= poses.shape[1] - num_contacts,
                                               CONTACT_DEQUANTISATION**2, 0.0))

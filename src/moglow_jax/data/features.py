@@ -174,13 +174,17 @@ def reflect_ends(x: np.ndarray, pad: int, about_trend: bool = False) -> np.ndarr
 ROOT_ENDS = ("reflect", "truncate")
 
 
+def check_root_ends(ends: str) -> None:
+    if ends not in ROOT_ENDS:
+        raise ValueError(f"root_ends: expected one of {', '.join(ROOT_ENDS)}, got {ends!r}")
+
+
 def smooth_track(x: np.ndarray, sigma_frames: float, ends: str = "truncate") -> np.ndarray:
     """:func:`gaussian_smooth` along axis 0, the ends first extended by :func:`reflect_ends` about the end's trend
     (``"reflect"``: the smoothed end keeps the hips' sway about it, as in the middle of a clip) or the kernel
     renormalised over the frames there are (``"truncate"``: near an end the mean leans inward, so a moving track
     lags and slows there)."""
-    if ends not in ROOT_ENDS:
-        raise ValueError(f"root_ends: expected one of {', '.join(ROOT_ENDS)}, got {ends!r}")
+    check_root_ends(ends)
     if ends == "truncate" or sigma_frames <= 0:
         return gaussian_smooth(x, sigma_frames)
     pad = max(0, min(len(x) - 1, int(np.ceil(3 * sigma_frames))))
@@ -238,8 +242,7 @@ class FeatureSettings:
     root_ends: str = "truncate"
 
     def __post_init__(self):
-        if self.root_ends not in ROOT_ENDS:
-            raise ValueError(f"root_ends: expected one of {', '.join(ROOT_ENDS)}, got {self.root_ends!r}")
+        check_root_ends(self.root_ends)
 
 
 #: MoGlow's features (the default everywhere).

@@ -24,7 +24,8 @@ class WindowSampler:
     last frame, and each batch has ``frame_mask`` ``(batch, window)``, 1 on the clip's frames and 0 on the copies,
     for a loss that leaves them out (the conditioners are causal, so the copies change nothing before them). With
     ``end_frames`` the mask is 0 on that many frames at each end of every clip as well: there the smoothed root,
-    whose Gaussian is cut at the clip's ends, lags the body (:func:`moglow_jax.data.features.gaussian_smooth`).
+    whose Gaussian is cut at the clip's ends (``root_ends="truncate"``), lags the body
+    (:func:`moglow_jax.data.features.smooth_track`).
     """
 
     poses: np.ndarray  # (total_frames, D) float32, normalised

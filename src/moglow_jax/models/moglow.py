@@ -219,7 +219,6 @@ def nll(cfg: MoGlowConfig, params, poses, controls, global_cond=None, *, dropout
     return -jnp.sum(ll * counted) / jnp.maximum(jnp.sum(counted), 1.0) / cfg.pose_dim
 
 
-
 def nats_per_dim_to_bits_per_frame(nats_per_dim, pose_dim: int):
     return nats_per_dim * pose_dim / math.log(2.0)
 
