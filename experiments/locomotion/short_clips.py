@@ -55,7 +55,7 @@ def main(argv=None) -> int:
             if usable.any() else None,
             # Standing: the share of frames more than --end-frames from a clip's ends whose control speed is below
             # --standing-speed (what a stop-and-go path asks for while it stands).
-            "standing_share": float(np.mean(np.concatenate([s[a.end_frames : len(s) - a.end_frames] < a.standing_speed
+            "standing_share": float(np.mean(np.concatenate([s[k : len(s) - k] < a.standing_speed
                                                             for s in speed])))}
         if content == "run":
             for style in D.STYLES:
