@@ -8,11 +8,16 @@ them in the positions). Per foot:
 1. **Pins.** Breaks of up to ``max_gap_frames`` in a contact are filled and contacts shorter than
    ``min_contact_frames`` dropped (a sample's contacts flicker); then every run of contact frames of a joint
    (heel or toe) gets a pin: the joint's mean ground position ``(x, z)`` over the run.
-2. **Blend.** A weight ``w(t)`` is 1 in the run and falls linearly to 0 over ``blend_frames`` frames on either
-   side; the foot's horizontal correction is ``delta = w_toe (pin_toe - p_toe) + (1 - w_toe) w_heel (pin_heel -
-   p_heel)``: the toe, the pivot the foot rolls over, has priority, so a planted toe is pinned exactly and the heel
+2. **Hold.** In a run the joint follows its own ground track, each frame's step shortened to at most
+   ``max_contact_speed_ms`` and the result kept within ``pin_radius_m`` of the pin: ``h(t) = pin + clamp_r(h(t-1) +
+   limit(p(t) - p(t-1)) - pin)``, starting from ``h(a) = pin + clamp_r(p(a) - pin)``; the correction is ``c = h - p``.
+   A captured foot rolling over its sole moves 0.5-2 cm about its pin at under 0.15 m/s (99% of the capture's toe
+   contacts), so clean capture is moved by at most what exceeds those bounds, while a sliding foot is held.
+   Outside a run the correction at the run's nearest frame fades out linearly over ``blend_frames`` frames,
+   ``w(t) c(edge)``: a swinging foot is moved only by what its contact needed. The foot's correction is
+   ``delta = c_toe + (1 - w_toe) c_heel``: the toe, the pivot the foot rolls over, has priority, the heel counts
    where the toe is not down. The ankle and the toe are translated by ``delta`` together (the foot is moved
-   rigidly, so its bone keeps its length, and heights are unchanged).
+   rigidly, so its bone keeps its length, and heights are unchanged: the heel lifts while the toe stays).
 3. **Reach.** Where the moved ankle is farther from the hip than the thigh and shin can reach, the whole body
    above the feet is shifted toward it, horizontally, by at most ``max_root_shift_m`` (smoothed over time, so the
    root path is changed by a bounded, smooth amount); an ankle still out of reach is pulled back onto the reach
@@ -44,7 +49,9 @@ PAD_FRAMES = 128
 
 @dataclass(frozen=True)
 class LockSettings:
-    blend_frames: int = 4  # frames over which a pin fades in before a contact and out after it
+    blend_frames: int = 4  # frames over which a contact's correction fades in before it and out after it
+    pin_radius_m: float = 0.01  # a contact joint is held within this of its pin
+    max_contact_speed_ms: float = 0.2  # and moves at most this fast while in contact
     max_gap_frames: int = 2  # a break in a contact this short is filled (sampled contacts flicker)
     min_contact_frames: int = 2  # a contact shorter than this, after filling, is dropped
     max_root_shift_m: float = 0.05  # the most the body above the feet may move to let a foot reach its pin
@@ -84,16 +91,38 @@ def contact_weights(contacts: np.ndarray, blend_frames: int) -> tuple[np.ndarray
     return weight, run
 
 
-def _pins(positions: np.ndarray, contacts: np.ndarray, run: np.ndarray) -> np.ndarray:
-    """``(F, K, 2)``: for each frame and contact joint the pin ``(x, z)`` of the run it is weighted toward."""
+def _clamp(v: np.ndarray, length: float) -> np.ndarray:
+    """Vectors ``(..., 2)`` shortened to at most ``length``."""
+    size = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, length / np.maximum(size, 1e-12))
+
+
+def _corrections(positions: np.ndarray, contacts: np.ndarray, weight: np.ndarray, run: np.ndarray,
+                 radius: float, max_step: float) -> np.ndarray:
+    """``(F, K, 2)``: each contact joint's horizontal correction ``(x, z)`` (module doc, step 2) for positions
+    ``(F, K, 3)``, contacts ``(F, K)`` and the blend weights and runs of :func:`contact_weights`."""
     f, k = run.shape
-    pins = positions[:, :, [0, 2]].copy()
+    out = np.zeros((f, k, 2))
     for j in range(k):
         c = np.asarray(contacts[:, j]) > 0.5
-        labels = np.cumsum(c & ~np.concatenate([[False], c[:-1]])) - 1  # run index of each contact frame
-        for r in np.unique(run[:, j][run[:, j] >= 0]):
-            pins[run[:, j] == r, j] = positions[c & (labels == r), j][:, [0, 2]].mean(0)
-    return pins
+        starts = np.flatnonzero(c & ~np.concatenate([[False], c[:-1]]))
+        ends = np.flatnonzero(c & ~np.concatenate([c[1:], [False]]))
+        ground = positions[:, j][:, [0, 2]]
+        for r, (a, b) in enumerate(zip(starts, ends)):
+            track = ground[a : b + 1]
+            pin = track.mean(0)
+            held = np.empty_like(track)
+            held[0] = pin + _clamp(track[0] - pin, radius)
+            steps = _clamp(np.diff(track, axis=0), max_step)
+            for t in range(1, len(track)):
+                held[t] = pin + _clamp(held[t - 1] + steps[t - 1] - pin, radius)
+            held = held - track
+            out[a : b + 1, j] = held
+            near = np.flatnonzero(run[:, j] == r)
+            before, after = near[near < a], near[near > b]
+            out[before, j] = weight[before, j, None] * held[0]
+            out[after, j] = weight[after, j, None] * held[-1]
+    return out
 
 
 def _two_bone_knee(hip, knee, ankle, thigh, shin):
@@ -161,8 +190,8 @@ def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings =
     contacts = clean_contacts(contacts, settings.max_gap_frames, settings.min_contact_frames)
     weight, run = contact_weights(contacts, settings.blend_frames)
     contact_pos = world[:, [joints.index(n) for n in CONTACT_JOINTS]]
-    pins = _pins(contact_pos, contacts, run)
-    correction = (pins - contact_pos[:, :, [0, 2]]) * weight[:, :, None]
+    correction = _corrections(contact_pos, contacts, weight, run, settings.pin_radius_m,
+                              settings.max_contact_speed_ms / fps)
     delta = np.zeros((2, len(world), 3))
     index = np.zeros((2, 4), np.int32)
     for leg, names in enumerate(LEGS.values()):
