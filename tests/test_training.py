@@ -265,7 +265,18 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     clip = D.load_clips([f for f in D.split_files(data_dir, "train") if f.name == start["clip"]], Run(run).config().features)[0]
     frames = slice(start["first_frame"], start["first_frame"] + 10)
     np.testing.assert_allclose(start["pose_vectors"], clip.features.pose_vectors()[frames], atol=1e-9)
-    np.testing.assert_allclose(z["local_poses"][:, :10], np.broadcast_to(clip.features.poses[frames], (2, 10, 21, 3)), atol=1e-5)
+    np.testing.assert_allclose(z["local_poses_raw"][:, :10], np.broadcast_to(clip.features.poses[frames], (2, 10, 21, 3)),
+                               atol=1e-5)
+    # What is written out is on the rig's bone lengths (the BVH files' own); the model's output is kept beside it.
+    from moglow_jax.data.bones import bone_lengths
+
+    parents = Run(run).skeleton()[1]
+    rig_lengths = Run(run).bone_lengths()
+    for key in ("world_positions", "local_poses"):
+        np.testing.assert_allclose(bone_lengths(z[key], parents)[..., 1:], np.broadcast_to(rig_lengths[1:], (2, 30, 20)),
+                                   atol=1e-9)
+    assert np.abs(bone_lengths(z["world_positions_raw"], parents)[..., 1:] - rig_lengths[1:]).max() > 1e-3
+    np.testing.assert_allclose(z["world_positions"][:, :, 0], z["world_positions_raw"][:, :, 0], atol=1e-12)  # the hips
     assert start["clip"] in json.loads((out / "summary.json").read_text())["start"]
     # --start mean: ten copies of one pose (the mean); a run saved without start.json starts there and says so.
     assert cli.main(["sample", "--run", str(run), "--out", str(tmp_path / "m"), "--frames", "20", "--render-frames", "0",
@@ -298,6 +309,9 @@ def test_cli_train_then_sample(data_dir, cache, tmp_path, capsys):
     z = np.load(bvh_out / "samples.npz")
     assert z["world_positions_locked"].shape == z["world_positions"].shape and "contacts" not in z
     assert summary["foot_locking"][0]["bone_stretch_max"] < 1e-6 and summary["foot_locking"][0]["root_shift_max_m"] <= 0.05 + 1e-9
+    assert summary["bones"]["written"]["bone_dev_max_m"] <= 1e-3 < summary["bones"]["raw"]["bone_dev_max_m"]
+    np.testing.assert_allclose(bone_lengths(z["world_positions_locked"], Run(run).skeleton()[1])[..., 1:],
+                               np.broadcast_to(Run(run).bone_lengths()[1:], (2, 30, 20)), atol=1e-6)
     assert cli.main(["export", "--npz", str(bvh_out / "samples.npz"), "--out", str(tmp_path / "raw"), "--no-foot-locking"]) == 0
     from moglow_jax.data.features import resample
     from moglow_jax.synthesis.inverse_kinematics import pose_positions

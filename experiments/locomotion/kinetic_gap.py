@@ -23,7 +23,7 @@ import numpy as np
 from moglow_jax.data import dataset as D
 from moglow_jax.data.features import place_poses
 from moglow_jax.evaluation import metrics as M
-from moglow_jax.evaluation.evaluate import MIN_SCORED_FRAMES, _generate
+from moglow_jax.evaluation.evaluate import MIN_SCORED_FRAMES, generate_along_clips
 from moglow_jax.runs.run_dir import load_params
 
 
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         joints = list(clips[0].features.skeleton.pose_joints)
         real = np.stack([M.kinetic_features(place_poses(c.features.poses[tau:], c.features.root[tau:]), cfg.fps)
                          for c in clips])
-        generated = _generate(cfg, params, normaliser, clips, a.samples, a.seed, tau, a.temperature)
+        generated = generate_along_clips(cfg, params, normaliser, clips, a.samples, a.seed, tau, a.temperature)
         sampled = np.stack([M.kinetic_features(place_poses(poses[0], c.features.root[tau:]), cfg.fps)
                             for c, (poses, _) in zip(clips, generated)])
         row = gap(real, sampled, joints)

@@ -146,6 +146,14 @@ def cmd_evaluate(args) -> int:
     print(json.dumps(out["summary"], indent=2))
     if not args.bvh_dir:
         _style_section(args)
+    if args.naturalness:
+        from .evaluation.naturalness import format_table
+        from .evaluation.naturalness_eval import evaluate_naturalness
+
+        judged = evaluate_naturalness(args.runs, Path(args.out) / "naturalness", args.split, args.data, args.bvh_dir,
+                                      args.temperature, args.max_clips, args.naturalness_train_clips, args.seed,
+                                      on_mismatch=args.on_mismatch)
+        print("\n".join(format_table(judged["rows"])))
     return 0
 
 
@@ -202,7 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bvh-fps", type=float, default=None, help="frame rate of the BVH files (default: the capture's)")
     s.add_argument("--no-foot-locking", action="store_true",
                    help="render and export the raw samples; by default each foot is pinned while in contact "
-                        "(samples.npz keeps both: world_positions and world_positions_locked)")
+                        "(samples.npz keeps them all: world_positions_raw, the model's output; world_positions, on the rig's "
+                        "bone lengths; world_positions_locked)")
     s.add_argument("--start", choices=("walk", "mean"), default="walk",
                    help="the first tau frames: walk (default: real walking from the training data, saved with the run "
                         "as start.json) or mean (the mean pose)")
@@ -245,6 +254,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start each path from a real clip's first frames (default; as `sample` starts from a real walk) "
                         "or from the mean pose; with --judge, each requested style's path samples start from a "
                         "training walk of that style (real, as `sample --style` does) or from the mean pose")
+    e.add_argument("--naturalness", action="store_true",
+                   help="also the naturalness judge (into OUT/naturalness/): a fixed classifier trained to tell the train "
+                        "split's real 2 s windows from the runs' windows along the same controls, scored on --split (or "
+                        "--bvh-dir): ROC AUC overall and per aspect, with its sanity rows and per-joint ratios")
+    e.add_argument("--naturalness-train-clips", type=int, default=0,
+                   help="with --naturalness: train the judge on this many train clips, spread over the split (0: all)")
     e.add_argument("--judge", default=None,
                    help="a style judge's folder (`moglow-jax judge`): also score style-conditioned runs' style control")
     e.add_argument("--style-strength", default="1",

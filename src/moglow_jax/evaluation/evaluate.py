@@ -5,10 +5,12 @@ MoGlow-type runs, 10 by default), hop ``T``; autoregressive models are scored on
 given the first ``tau``, the fixed-length model on the last ``T`` frames alone, so all score the same frames.
 ``nll_nats_per_dim`` is per dimension of the run's normalised features; ``nll_raw_nats_per_dim`` of the raw
 features (:meth:`Normaliser.raw_nll`), the one to compare between runs made with different feature settings.
-Motion metrics: for every clip, each model generates along the clip's own controls from its first
-``tau`` real poses (the fixed-length model from the controls alone), ``samples`` times; the same metrics are
-computed on the real clip. The real row's diversity is the spread of real clips with similar controls
-(:func:`metrics.similar_control_spread`), the ceiling a model's diversity should stay under.
+Bone lengths (``bone_dev_*``, :func:`moglow_jax.data.bones.stretch`): how far each motion's bones are off their own
+median lengths, raw model output and real clips alike; the ``*_locked`` metrics are of what a user takes away, the
+samples on the rig's bone lengths and foot-locked. Motion metrics: for every clip, each model generates along the
+clip's own controls from its first ``tau`` real poses (the fixed-length model from the controls alone), ``samples``
+times; the same metrics are computed on the real clip. The real row's diversity is the spread of real clips with
+similar controls (:func:`metrics.similar_control_spread`), the ceiling a model's diversity should stay under.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..data import bones, folders
 from ..data import dataset as D
-from ..data import folders
 from ..data import sampler as S
 from ..data.features import Skeleton, place_poses
 from ..models import registry
@@ -39,7 +41,8 @@ MIN_SCORED_FRAMES = 16
 SPREAD_FRAMES = 32
 
 
-def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mismatch="stop"):
+def read_clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mismatch="stop"):
+    """A split's clips, or (``bvh_dir``) a folder's files checked against ``skeleton`` (joint names, parents)."""
     if bvh_dir:
         joints, parents = skeleton
         expected = folders.ExpectedSkeleton(tuple(joints), tuple(parents))
@@ -50,7 +53,16 @@ def _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton=None, on_mism
     return D.spread(clips, max_clips)
 
 
-def _generate(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0,
+def check_same_features(loaded) -> None:
+    """Runs ``[(path, config, ...), ...]`` evaluated together must share their features."""
+    first, cfg0 = loaded[0][0], loaded[0][1]
+    for run, cfg, *_ in loaded[1:]:
+        if cfg.features != cfg0.features:
+            raise ValueError(f"evaluate: {run} was trained on other features than {first} "
+                             f"({cfg.features} against {cfg0.features}); evaluate them separately")
+
+
+def generate_along_clips(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0,
               style_strength: float | dict = 1.0) -> list[tuple]:
     """Per clip: local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip and their sampled contacts
     ``(S, F - tau, 4)`` (``None`` for a model without them).
@@ -105,10 +117,15 @@ def motion_metrics(worlds: list[np.ndarray], fps: float, toes, suffix: str = "")
 NAN_MOTION = {k: float("nan") for k in ("skate_fraction", "contact_speed_ms", "stance_fraction", "jerk_ms3")}
 
 
-def locked_metrics(worlds: list[np.ndarray], contacts: list, joints, fps: float, toes) -> dict:
-    """The motion metrics after foot locking (``*_locked``), with the largest root shift and bone stretch."""
+def locked_metrics(worlds: list[np.ndarray], contacts: list, joints, fps: float, toes, parents=None,
+                   lengths=None) -> dict:
+    """The motion metrics of what a user takes away (``*_locked``): on the bone ``lengths`` (given with ``parents``;
+    :func:`moglow_jax.data.bones.make_rigid`), then foot-locked; with the largest root shift and bone stretch that
+    locking adds."""
     from ..synthesis.foot_locking import lock_feet
 
+    if lengths is not None:
+        worlds = [bones.make_rigid(w, parents, lengths) for w in worlds]
     done = [lock_feet(w, joints, fps, c) for w, c in zip(worlds, contacts)]
     out = motion_metrics([d[0] for d in done], fps, toes, "_locked")
     out["root_shift_max_m"] = float(max(d[1]["root_shift_max_m"] for d in done))
@@ -129,17 +146,15 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     out_dir.mkdir(parents=True, exist_ok=True)
     loaded = [(Path(r), *load_params(r)) for r in runs]
     cfg0 = loaded[0][1]
-    for run, cfg, _, _ in loaded[1:]:
-        if cfg.features != cfg0.features:
-            raise ValueError(f"evaluate: {run} was trained on other features than {loaded[0][0]} "
-                             f"({cfg.features} against {cfg0.features}); evaluate them separately")
+    check_same_features(loaded)
     settings = cfg0.features
     skeleton = Run(loaded[0][0]).skeleton() if bvh_dir else None
-    clips = _clips(split, data_dir, bvh_dir, settings, max_clips, skeleton, on_mismatch)
+    clips = read_clips(split, data_dir, bvh_dir, settings, max_clips, skeleton, on_mismatch)
     tau = max([getattr(c.model, "tau", 0) for _, c, _, _ in loaded] + [0]) or 10
     # Frames before the scored ones that the most demanding run needs (tau + lookahead for MoGlow).
     context = max([tau] + [registry.spec(c.model_type).context_frames(c.model) for _, c, _, _ in loaded])
     joints = list(clips[0].features.skeleton.pose_joints)
+    parents = Run(loaded[0][0]).skeleton()[1]
     toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
     long_clips = [c for c in clips if c.features.num_frames >= tau + MIN_SCORED_FRAMES]
     left_out = [{"file": c.name, "why": f"{c.features.num_frames} frames at {cfg0.fps:g} fps; the motion metrics need "
@@ -153,7 +168,8 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
     # The real row's "diversity" is the spread of real clips with similar controls (the ceiling for a model's).
     parts = [[getattr(c.features, k)[tau:] for c in long_clips] for k in ("poses", "root", "controls")]
     spread = M.similar_control_spread(*parts, place_poses, SPREAD_FRAMES, max(samples, 2))
-    table = {"real data": {**motion_metrics(real_worlds, cfg0.fps, toes), "nll_nats_per_dim": None, "bits_per_frame": None,
+    table = {"real data": {**motion_metrics(real_worlds, cfg0.fps, toes), **bones.stretch(real_worlds, parents),
+                           "nll_nats_per_dim": None, "bits_per_frame": None,
                            "nll_raw_nats_per_dim": None, "diversity_m": spread["spread_m"],
                            "similar_control_distance": spread["control_distance"], "frechet_kinetic": None}}
     real_feats = np.stack([M.kinetic_features(w, cfg0.fps) for w in real_worlds])
@@ -173,7 +189,7 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
             row["nll_nats_per_dim"] = row["bits_per_frame"] = row["nll_raw_nats_per_dim"] = None
         row["nll_windows"] = int(len(windows["poses"]))
         gen_worlds, gen_contacts, divs, nonfinite = [], [], [], 0
-        generated = _generate(cfg, params, normaliser, long_clips, samples, seed, tau, temperature)
+        generated = generate_along_clips(cfg, params, normaliser, long_clips, samples, seed, tau, temperature)
         for clip, (poses, contacts) in zip(long_clips, generated):
             worlds = np.stack([place_poses(p, clip.features.root[tau:]) for p in poses])
             # A diverged sample (inf or NaN joints) is counted and left out of the motion metrics, which
@@ -187,8 +203,12 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         row["nonfinite_samples"] = nonfinite
         row["samples_total"] = samples * len(long_clips)
         row.update(motion_metrics(gen_worlds, cfg.fps, toes) if gen_worlds else NAN_MOTION)
+        if gen_worlds:
+            row.update(bones.stretch(gen_worlds, parents))
         if gen_worlds and lock:
-            row.update(locked_metrics(gen_worlds, gen_contacts, joints, cfg.fps, toes))
+            lengths = Run(run).bone_lengths()
+            row.update(locked_metrics(gen_worlds, gen_contacts, joints, cfg.fps, toes, parents,
+                                      bones.reference_lengths(real_worlds[0], parents) if lengths is None else lengths))
         row["diversity_m"] = float(np.nanmean(divs)) if samples > 1 and divs else float("nan")
         row["frechet_kinetic"] = (M.frechet_distance(real_feats, np.stack([M.kinetic_features(w, cfg.fps) for w in gen_worlds]))
                                   if gen_worlds else float("nan"))
@@ -216,7 +236,8 @@ def _report(out_dir: Path, summary: dict) -> None:
             ("contact_speed_ms", "contact speed (m/s)"), ("jerk_ms3", "jerk (m/s³)"), ("diversity_m", "diversity (m)"),
             ("frechet_kinetic", "Fréchet kinetic"), ("stance_fraction", "stance fraction"),
             ("skate_fraction_locked", "skating, locked"), ("contact_speed_ms_locked", "contact speed, locked"),
-            ("root_shift_max_m", "root shift (m)")]
+            ("root_shift_max_m", "root shift (m)"), ("bone_dev_p99_m", "bone length p99 (m)"),
+            ("bone_dev_max_m", "bone length max (m)"), ("bone_stretched_frames", f"frames with a bone > {bones.STRETCH_M} m off")]
     lines = [f"# Evaluation on {summary['split']} ({summary['clips']} clips, {summary['samples_per_clip']} samples each, "
              f"temperature {summary.get('temperature', 1.0)})", "",
              "| model | " + " | ".join(c[1] for c in cols) + " | non-finite samples |", "|---" * (len(cols) + 2) + "|"]

@@ -30,7 +30,7 @@ from ..models import registry
 from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
 from ..synthesis.styles import strengthen, style_strengths, style_vector
-from .evaluate import _generate, motion_metrics
+from .evaluate import generate_along_clips, motion_metrics
 from .paths import CONTENT, SPEEDS
 from .style_judge import StyleJudge
 
@@ -136,7 +136,7 @@ def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None,
         joints = list(clips[0].features.skeleton.pose_joints)
         toes = [joints.index(n) for n in ("Toes_L", "Toes_R")]
         real = judge.judge_clips([(c.features.poses, c.features.controls, c.style) for c in clips])
-        generated = _generate(cfg, params, normaliser, clips, samples, seed, m.tau, temperature, style_strength)
+        generated = generate_along_clips(cfg, params, normaliser, clips, samples, seed, m.tau, temperature, style_strength)
         sampled = [(poses[s], c.features.controls[m.tau :], c.style)
                    for c, (poses, _) in zip(clips, generated) for s in range(samples)]
         along_controls = judge.judge_clips(sampled)

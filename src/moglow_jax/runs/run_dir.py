@@ -133,6 +133,18 @@ class Run:
     def rig(self) -> Rig:
         return load_rig(self.path)
 
+    def bone_lengths(self) -> np.ndarray | None:
+        """``(J,)``: the rig's bone lengths in metres between each pose joint and its parent (the lengths of the BVH
+        files it writes; NaN for the root), or None for a run saved without a rig."""
+        if not (self.path / RIG_FILE).exists():
+            return None
+        from ..data.bones import bone_lengths
+        from ..data.features import Skeleton, world_positions
+
+        rig = self.rig()
+        world = world_positions(rig.empty_bvh(1, rig.fps), Skeleton(tuple(rig.pose_joints)))
+        return bone_lengths(world, self.skeleton()[1])[0]
+
     def start(self, style: str | None = None) -> dict | None:
         """The sampling start saved at training (``pose_vectors`` as an array ``(tau, D)``), or None for a run saved
         before runs kept one (sampling then starts from the mean pose). ``style``: that style's start, where the run

@@ -17,8 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..data import bones
 from ..data.dataset import STYLES
-from ..data.features import place_poses
+from ..data.features import place_poses, split_pose_vectors
 from ..models import registry
 from ..runs.run_dir import Run
 from . import paths, render
@@ -71,6 +72,17 @@ def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samp
     return normaliser.joints_and_contacts(x.astype(np.float64))
 
 
+def rigid_lengths(run: Run, parents, start_poses: np.ndarray | None, poses: np.ndarray) -> np.ndarray:
+    """The bone lengths samples are put on: the run's rig's (those of its BVH files), else the median lengths of its
+    saved start (real frames), else the samples' own median lengths."""
+    lengths = run.bone_lengths()
+    if lengths is not None:
+        return lengths
+    if start_poses is not None:
+        return bones.reference_lengths(split_pose_vectors(start_poses, start_poses.shape[-1] - 3 * len(parents))[0], parents)
+    return bones.reference_lengths(poses, parents)
+
+
 def lock_samples(world: np.ndarray, joints, fps: float, contacts: np.ndarray | None) -> tuple[np.ndarray, list[dict]]:
     """Every sample ``(S, F, J, 3)`` foot-locked (:mod:`moglow_jax.synthesis.foot_locking`) with its own contacts
     ``(S, F, 4)`` (``None``: found in the positions), and the per-sample reports."""
@@ -92,7 +104,8 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
              foot_locking: bool = True, start: str = "walk", style_strength: float = 1.0) -> dict:
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
     ``bvh_fps`` (default the capture's rate). ``foot_locking``: the renders and BVH files show the foot-locked
-    motion (``world_positions_locked`` in ``samples.npz``; the raw samples are ``world_positions``). ``start``:
+    motion (``world_positions_locked`` in ``samples.npz``; ``world_positions`` are the samples on the rig's bone
+    lengths, :func:`rigid_lengths`, and ``world_positions_raw`` the model's own output). ``start``:
     ``walk`` (the run's real walking start, ``start.json``; a style-conditioned run's samples start from a walk of
     the request's largest style where the run saved one per style) or ``mean`` (the mean pose); a run saved
     without a start starts from the mean pose, and the summary says which was used. ``style_strength``: how far the
@@ -118,8 +131,13 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     out_dir.mkdir(parents=True, exist_ok=True)
     total = num_frames + registry.spec(cfg.model_type).context_frames(cfg.model)
     root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file, cfg.root_sigma_s, cfg.heading_sigma_s)
-    poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style,
-                                     None if saved is None else saved["pose_vectors"], style_strength)
+    raw_poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style,
+                                         None if saved is None else saved["pose_vectors"], style_strength)
+    # The model outputs joint positions, whose bones stretch: everything written out is on the rig's bone lengths
+    # (the raw output is kept as world_positions_raw).
+    lengths = rigid_lengths(run, parents, None if saved is None else saved["pose_vectors"], raw_poses)
+    poses = bones.make_rigid(raw_poses, parents, lengths)
+    raw_world = np.stack([place_poses(p, root) for p in raw_poses])
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
     if contacts is not None:
@@ -128,15 +146,18 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     if foot_locking:
         shown, locking = lock_samples(world, joints, cfg.fps, contacts)
         extra["world_positions_locked"] = shown
-    np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, root=root, controls=controls,
-             fps=cfg.fps, joints=np.array(joints), temperature=temperature, seed=seed, **extra)
+    np.savez(out_dir / "samples.npz", world_positions=world, local_poses=poses, world_positions_raw=raw_world,
+             local_poses_raw=raw_poses, bone_lengths=lengths, root=root, controls=controls, fps=cfg.fps,
+             joints=np.array(joints), parents=np.array(parents), temperature=temperature, seed=seed, **extra)
     feet = render.planted_feet(shown[0], joints, cfg.fps, None if contacts is None else contacts[0])
     files = [] if render_frames <= 0 else render.render_animation(shown[0], parents, root[:, :2], out_dir / "sample",
                                                                    cfg.fps, max_frames=render_frames, footprints=feet)
     files.append(render.render_still(shown[0], parents, root[:, :2], out_dir / "sample.png", footprints=feet))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
                "samples": num_samples, "path": csv_file or path, "temperature": temperature, "start": started,
-               "foot_locking": locking, **({"style": style or "normal", "style_strength": style_strength} if styled else {})}
+               "foot_locking": locking,
+               "bones": {"raw": bones.stretch(raw_world, parents, lengths), "written": bones.stretch(shown, parents, lengths)},
+               **({"style": style or "normal", "style_strength": style_strength} if styled else {})}
     if rig is not None:
         from .bvh_export import export_samples
 
