@@ -122,6 +122,9 @@ def _style_section(args) -> None:
 
 
 def cmd_evaluate(args) -> int:
+    if not args.judge and args.style_strength != "1":
+        raise ValueError("--style-strength applies to the style evaluation only: give --judge (a folder written by "
+                         "`moglow-jax judge`) with it")
     if args.judge:  # before an evaluation that may take long, not after it
         from .evaluation.style_judge import StyleJudge
         from .synthesis.styles import style_strengths
@@ -212,9 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render and export the raw samples; by default each foot is pinned while in contact "
                         "(samples.npz keeps them all: world_positions_raw, the model's output; world_positions, on the rig's "
                         "bone lengths; world_positions_locked)")
-    s.add_argument("--start", choices=("walk", "mean"), default="walk",
-                   help="the first tau frames: walk (default: real walking from the training data, saved with the run "
-                        "as start.json) or mean (the mean pose)")
+    s.add_argument("--start", choices=("walk", "mean"), default=None,
+                   help="the first tau frames: walk (the default where the run has one: real walking from the training "
+                        "data, saved with the run as start.json) or mean (the mean pose)")
     s.set_defaults(func=cmd_sample)
 
     x = sub.add_parser("export", help="turn a samples.npz written by `sample` into BVH files")

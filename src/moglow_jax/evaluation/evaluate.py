@@ -177,6 +177,9 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         name = f"{cfg.model_type} ({run.name})"
         spec = registry.spec(cfg.model_type)
         row = {}
+        if not spec.stochastic and temperature != 1.0:
+            row["ignored"] = [f"temperature {temperature:g}: {cfg.model_type} is deterministic"]
+            warnings.warn(f"evaluate: {name} ignores the temperature {temperature:g} (deterministic)", stacklevel=2)
         windows = S.all_windows(clips, normaliser, context + NLL_FRAMES)
         if spec.eval_nll is not None:
             skip = context - spec.context_frames(cfg.model)  # every model scores the same last NLL_FRAMES frames

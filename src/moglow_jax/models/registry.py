@@ -54,6 +54,8 @@ class ModelSpec:
     frame_multiple: Callable[[Any], int] = lambda cfg: 1
     rollout: Callable | None = None
     sample_long: Callable | None = None
+    #: False for a model whose samples do not depend on the temperature (the deterministic LSTM).
+    stochastic: bool = True
     #: Parameters in an older layout (saved by an earlier version) to the current one; current ones unchanged.
     upgrade_params: Callable = lambda params: params
     #: ``counted_frames(cfg, frame_mask)``: the predicted frames ``(B, T)`` whose terms ``loss`` averages when a batch
@@ -124,6 +126,7 @@ def _baseline(output: str) -> ModelSpec:
         eval_nll=None if output == "mse" else eval_nll,
         noise=_dropout_noise,
         rollout=baselines.sample,
+        stochastic=output != "mse",
     )
 
 

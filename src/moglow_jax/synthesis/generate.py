@@ -83,6 +83,30 @@ def rigid_lengths(run: Run, parents, start_poses: np.ndarray | None, poses: np.n
     return bones.reference_lengths(poses, parents)
 
 
+def ignored_requests(run: Run, cfg, styled: bool, style, style_strength: float, temperature: float,
+                     start: str | None) -> list[str]:
+    """What :func:`generate` was asked for that the run ignores (each also warned about); an error for a style
+    request to a run trained without style."""
+    import warnings
+
+    if not styled and (style is not None or style_strength != 1.0):
+        given = "--style" if style is not None else "--style-strength"
+        raise ValueError(f"{given}: {run.path} was trained without style conditioning, so it cannot be asked for a "
+                         f"style (train a run with --set condition_on_style=true)")
+    spec = registry.spec(cfg.model_type)
+    ignored = []
+    if not spec.stochastic and temperature != 1.0:
+        ignored.append(f"temperature {temperature:g}: {cfg.model_type} is deterministic, its samples do not depend on it")
+    if start is not None and not spec.autoregressive:
+        ignored.append(f"start {start}: the {cfg.model_type} model samples its windows from the controls alone")
+    elif start == "walk" and run.start() is None:
+        ignored.append(f"start walk: {run.path} has no start.json (trained before runs kept a walking start); "
+                       f"started from the mean pose")
+    for note in ignored:
+        warnings.warn(f"sample: ignored {note}", stacklevel=3)
+    return ignored
+
+
 def lock_samples(world: np.ndarray, joints, fps: float, contacts: np.ndarray | None) -> tuple[np.ndarray, list[dict]]:
     """Every sample ``(S, F, J, 3)`` foot-locked (:mod:`moglow_jax.synthesis.foot_locking`) with its own contacts
     ``(S, F, 4)`` (``None``: found in the positions), and the per-sample reports."""
@@ -101,7 +125,7 @@ def start_style(request) -> str:
 def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
              render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None,
-             foot_locking: bool = True, start: str = "walk", style_strength: float = 1.0) -> dict:
+             foot_locking: bool = True, start: str | None = None, style_strength: float = 1.0) -> dict:
     """Sample along a path; ``bvh``: also one BVH file per sample on the run's rig (``rig.json``), at
     ``bvh_fps`` (default the capture's rate). ``foot_locking``: the renders and BVH files show the foot-locked
     motion (``world_positions_locked`` in ``samples.npz``; ``world_positions`` are the samples on the rig's bone
@@ -109,14 +133,22 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     ``walk`` (the run's real walking start, ``start.json``; a style-conditioned run's samples start from a walk of
     the request's largest style where the run saved one per style) or ``mean`` (the mean pose); a run saved
     without a start starts from the mean pose, and the summary says which was used. ``style_strength``: how far the
-    style request is pushed from the even mixture of the styles (:func:`.styles.strengthen`)."""
-    if start not in ("walk", "mean"):
+    style request is pushed from the even mixture of the styles (:func:`.styles.strengthen`).
+
+    A request the run cannot honour is refused (``style`` or ``style_strength`` for a run trained without style
+    conditioning), or, where ignoring it is the documented behaviour, warned about and listed in the summary's
+    ``ignored`` (a temperature for a deterministic model, ``start`` for the fixed-length model, ``start="walk"``
+    for a run saved without a start); ``start=None`` is ``walk`` where the run has one, without a warning."""
+    if start not in (None, "walk", "mean"):
         raise ValueError(f"start must be 'walk' or 'mean', got {start!r}")
     check_strength(style_strength)
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
-    autoregressive = registry.spec(cfg.model_type).autoregressive
+    spec = registry.spec(cfg.model_type)
+    autoregressive = spec.autoregressive
     styled = bool(getattr(cfg, "condition_on_style", False))
+    ignored = ignored_requests(run, cfg, styled, style, style_strength, temperature, start)
+    start = start or "walk"
     saved = run.start(start_style(style) if styled else None) if start == "walk" and autoregressive else None
     if not autoregressive:
         started = None  # the fixed-length model samples windows from the controls alone
@@ -155,7 +187,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     files.append(render.render_still(shown[0], parents, root[:, :2], out_dir / "sample.png", footprints=feet))
     summary = {"npz": str(out_dir / "samples.npz"), "renders": [str(f) for f in files], "frames": int(world.shape[1]),
                "samples": num_samples, "path": csv_file or path, "temperature": temperature, "start": started,
-               "foot_locking": locking,
+               "foot_locking": locking, "ignored": ignored,
                "bones": {"raw": bones.stretch(raw_world, parents, lengths), "written": bones.stretch(shown, parents, lengths)},
                **({"style": style or "normal", "style_strength": style_strength} if styled else {})}
     if rig is not None:
