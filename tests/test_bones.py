@@ -29,6 +29,25 @@ def test_make_rigid_sets_lengths_and_keeps_directions(seed, frames):
     np.testing.assert_allclose(bones.make_rigid(out, PARENTS, lengths), out, atol=1e-12)  # rigid input: unchanged
 
 
+def test_legs_keep_their_toes_where_they_can_reach_them():
+    joints = list(BANDAI_PARENTS)
+    rng = np.random.default_rng(1)
+    lengths = np.r_[np.nan, np.full(len(PARENTS) - 1, 0.1)]
+    lengths[[joints.index(n) for side in "LR" for n in (f"LowerLeg_{side}", f"Foot_{side}")]] = 0.4
+    # A standing figure on these lengths, its joints then moved by up to 2 cm: a stretched but reachable pose.
+    rest = bones.make_rigid(np.tile(rng.normal(0, 0.1, (1, len(PARENTS), 3)), (6, 1, 1)), PARENTS, lengths)
+    moved = rest + rng.uniform(-0.02, 0.02, rest.shape)
+    legs = bones.leg_chains(joints)
+    out = bones.make_rigid(moved, PARENTS, lengths, legs)
+    got = bones.bone_lengths(out, PARENTS)[:, 1:]
+    np.testing.assert_allclose(got, np.broadcast_to(lengths[1:], got.shape), rtol=1e-9)
+    toes = [leg[3] for leg in legs]
+    assert len(legs) == 2
+    np.testing.assert_allclose(out[:, toes], moved[:, toes], atol=1e-12)  # a planted toe stays planted
+    plain = bones.make_rigid(moved, PARENTS, lengths)
+    assert np.abs(plain[:, toes] - moved[:, toes]).max() > 1e-3  # directions alone would move it
+
+
 def test_stretch_reports_the_bones_off_their_length():
     rng = np.random.default_rng(0)
     lengths = np.r_[np.nan, rng.uniform(0.05, 0.4, len(PARENTS) - 1)]

@@ -125,7 +125,7 @@ def locked_metrics(worlds: list[np.ndarray], contacts: list, joints, fps: float,
     from ..synthesis.foot_locking import lock_feet
 
     if lengths is not None:
-        worlds = [bones.make_rigid(w, parents, lengths) for w in worlds]
+        worlds = [bones.make_rigid(w, parents, lengths, bones.leg_chains(joints)) for w in worlds]
     done = [lock_feet(w, joints, fps, c) for w, c in zip(worlds, contacts)]
     out = motion_metrics([d[0] for d in done], fps, toes, "_locked")
     out["root_shift_max_m"] = float(max(d[1]["root_shift_max_m"] for d in done))

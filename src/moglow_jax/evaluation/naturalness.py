@@ -136,7 +136,7 @@ def with_arm_swing(local: np.ndarray, joints, parents, factor: float) -> np.ndar
         if name.startswith(("Shoulder", "UpperArm", "LowerArm", "Hand")):
             rel = local[:, j] - chest
             out[:, j] = chest + rel.mean(0) + factor * (rel - rel.mean(0))
-    return bones.make_rigid(out, parents, bones.reference_lengths(local, parents))
+    return bones.make_rigid(out, parents, bones.reference_lengths(local, parents), bones.leg_chains(joints))
 
 
 # ------------------------------------------------------------------------------------------ report
@@ -207,7 +207,12 @@ def sanity_rows(real_motions: tuple[list, list], roots: tuple[list, list], joint
                                               fps, settings.window_frames, settings.hop_frames)
     real = [cut(m, r) for m, r in zip(real_motions, roots)]
     rows = {}
-    halves = [(cut(m[::2], r[::2]), cut(m[1::2], r[1::2])) for m, r in zip(real_motions, roots)]
+    def halves(motions, rts):  # a seeded random half of the clips against the rest
+        pick = np.random.default_rng(settings.seed).permutation(len(motions)) < len(motions) // 2
+        return tuple(cut([x for x, k in zip(motions, pick) if k == side], [x for x, k in zip(rts, pick) if k == side])
+                     for side in (True, False))
+
+    halves = [halves(m, r) for m, r in zip(real_motions, roots)]
     rows["real: half of the clips against the other half"] = run_judge(
         "real", (halves[0][0], halves[1][0]), (halves[0][1], halves[1][1]), joints, settings, ratios=False)
     for label, change in (("real + 1 cm noise", lambda p, i: with_noise(p, 0.01, settings.seed + i)),
@@ -221,7 +226,7 @@ def delivered(local: np.ndarray, root: np.ndarray, contacts, joints, parents, le
     """What a user takes away from a sample: on the bone ``lengths``, then foot-locked (world positions)."""
     from ..synthesis.foot_locking import lock_feet
 
-    world = place_poses(bones.make_rigid(local, parents, lengths), root)
+    world = place_poses(bones.make_rigid(local, parents, lengths, bones.leg_chains(joints)), root)
     return lock_feet(world, joints, fps, contacts)[0]
 
 

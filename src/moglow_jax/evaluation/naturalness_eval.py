@@ -77,7 +77,8 @@ def evaluate_naturalness(runs, out_dir, split: str = "test", data_dir=None, bvh_
 
     train = usable(D.load_split("train", data_dir, features, max_clips=max_train_clips), "the train split")
     scored_real = usable(D.load_split(split, data_dir, features, max_clips=max_clips), f"the {split} split")
-    rigid = lambda p: bones.make_rigid(p, parents, bones.reference_lengths(p, parents))  # naturalness.py's doc
+    legs = bones.leg_chains(joints)
+    rigid = lambda p: bones.make_rigid(p, parents, bones.reference_lengths(p, parents), legs)  # naturalness.py doc
     motions = lambda clips: ([rigid(c.features.poses[tau:]) for c in clips], [c.features.root[tau:] for c in clips])
     (train_poses, train_roots), (score_poses, score_roots) = motions(train), motions(scored_real)
     cut = lambda pairs: motion_windows(pairs, joints, parents, fps, settings.window_frames, settings.hop_frames)

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..data.bones import two_bone_knee
 from ..data.features import CONTACT_JOINTS, Skeleton, foot_contacts, gaussian_smooth
 
 #: Per foot: hip, knee, ankle (heel) and toe joints, and the indices of its heel and toe in ``CONTACT_JOINTS``.
@@ -125,19 +126,6 @@ def _corrections(positions: np.ndarray, contacts: np.ndarray, weight: np.ndarray
     return out
 
 
-def _two_bone_knee(hip, knee, ankle, thigh, shin):
-    """Knee position for ``ankle`` at distances ``thigh`` from ``hip`` and ``shin`` from the ankle, bending in the
-    plane of the input knee (all ``(..., 3)``; lengths ``(...)``)."""
-    d_vec = ankle - hip
-    d = jnp.maximum(jnp.linalg.norm(d_vec, axis=-1), 1e-9)
-    u = d_vec / d[..., None]
-    along = jnp.clip((thigh**2 - shin**2 + d**2) / (2 * d), -thigh, thigh)
-    height = jnp.sqrt(jnp.maximum(thigh**2 - along**2, 0.0))
-    bend = (knee - hip) - jnp.sum((knee - hip) * u, -1, keepdims=True) * u
-    bend = bend / jnp.maximum(jnp.linalg.norm(bend, axis=-1, keepdims=True), 1e-9)
-    return hip + along[..., None] * u + height[..., None] * bend
-
-
 @jax.jit
 def _solve(world, delta, shift, leg_index):
     """Move each foot by its ``delta`` (``(2, F, 3)``), the rest of the body by ``shift`` (``(F, 3)``), and solve
@@ -164,7 +152,7 @@ def _solve(world, delta, shift, leg_index):
         out = out.at[:, ankle_i].set(target)
         out = out.at[:, toe_i].set(world[:, toe_i] + moved)
         changed = (jnp.linalg.norm(moved - shift, axis=-1) > 0)[:, None]  # a leg not locked keeps its own knee
-        out = out.at[:, knee_i].set(jnp.where(changed, _two_bone_knee(new_hip, knee + shift, target, thigh, shin),
+        out = out.at[:, knee_i].set(jnp.where(changed, two_bone_knee(new_hip, knee + shift, target, thigh, shin, jnp),
                                               knee + shift))
         unreachable.append(too_far & changed[:, 0])
     return out, jnp.stack(unreachable)
@@ -188,8 +176,8 @@ def lock_feet(world, joints, fps: float, contacts=None, settings: LockSettings =
     if contacts.shape != (len(world), len(CONTACT_JOINTS)):
         raise ValueError(f"lock_feet: contacts must have shape ({len(world)}, {len(CONTACT_JOINTS)}), got {contacts.shape}")
     contacts = clean_contacts(contacts, settings.max_gap_frames, settings.min_contact_frames)
-    weight, run = contact_weights(contacts, settings.blend_frames)
     contact_pos = world[:, [joints.index(n) for n in CONTACT_JOINTS]]
+    weight, run = contact_weights(contacts, settings.blend_frames)
     correction = _corrections(contact_pos, contacts, weight, run, settings.pin_radius_m,
                               settings.max_contact_speed_ms / fps)
     delta = np.zeros((2, len(world), 3))

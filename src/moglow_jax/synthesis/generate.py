@@ -168,7 +168,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     # The model outputs joint positions, whose bones stretch: everything written out is on the rig's bone lengths
     # (the raw output is kept as world_positions_raw).
     lengths = rigid_lengths(run, parents, None if saved is None else saved["pose_vectors"], raw_poses)
-    poses = bones.make_rigid(raw_poses, parents, lengths)
+    poses = bones.make_rigid(raw_poses, parents, lengths, bones.leg_chains(joints))
     raw_world = np.stack([place_poses(p, root) for p in raw_poses])
     world = np.stack([place_poses(p, root) for p in poses])
     extra = {"rig_json": json.dumps(rig.to_dict())} if rig is not None else {}
