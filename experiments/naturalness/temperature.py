@@ -15,6 +15,8 @@ import json
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 KEYS = ("skate_fraction", "stance_fraction", "jerk_ms3", "diversity_m", "skate_fraction_locked")
 
 
@@ -38,11 +40,26 @@ def sweep(runs, temperatures, split, out, data=None, max_clips=0, train_clips=0,
                 continue
             auc = judged["rows"][name]["auc"]
             taken = judged["rows"][name + ", delivered"]["auc"]
-            rows.append({"run": name, "temperature": t, **{k: row.get(k) for k in KEYS},
+            ratios = judged["rows"][name]["joint_ratios"]
+            distance = float(np.mean([abs(np.log2(v)) for r in ratios.values() for v in r.values()]))
+            rows.append({"run": name, "temperature": t, **{k: row.get(k) for k in KEYS}, "ratio_distance": distance,
                          "auc": {k: v["auc"] for k, v in auc.items()}, "auc_interval": [auc["all"]["low"], auc["all"]["high"]],
                          "auc_delivered": {k: v["auc"] for k, v in taken.items()}})
             print(json.dumps(rows[-1]), flush=True)
-    return {"split": split, "runs": [str(r) for r in runs], "real": real, "sanity": sanity, "rows": rows}
+    return {"split": split, "runs": [str(r) for r in runs], "real": real, "sanity": sanity, "rows": rows,
+            "chosen": choose(rows)}
+
+
+def choose(rows: list[dict], tie: float = 0.01) -> dict:
+    """Per run, the temperature the judge prefers: the lowest AUC (all aspects); temperatures within ``tie`` of it
+    are told apart by the per-joint table's mean |log2(generated / real)| over joints and measures."""
+    out = {}
+    for name in dict.fromkeys(r["run"] for r in rows):
+        mine = [r for r in rows if r["run"] == name]
+        best = min(r["auc"]["all"] for r in mine)
+        near = [r for r in mine if r["auc"]["all"] <= best + tie]
+        out[name] = min(near, key=lambda r: r["ratio_distance"])["temperature"]
+    return out
 
 
 def plot(result: dict, path: Path) -> None:
@@ -87,8 +104,16 @@ def main() -> None:
     p.add_argument("--replot", action="store_true", help="redraw temperature.png from OUT/temperature.json")
     a = p.parse_args()
     out = Path(a.out)
-    if a.replot:
-        plot(json.loads((out / "temperature.json").read_text()), out / "temperature.png")
+    if a.replot:  # the figure (and the choice) again from the saved rows
+        result = json.loads((out / "temperature.json").read_text())
+        for r in result["rows"]:
+            if "ratio_distance" not in r:
+                judged = json.loads((out / f"naturalness_T{r['temperature']:g}" / "naturalness.json").read_text())
+                ratios = judged["rows"][r["run"]]["joint_ratios"]
+                r["ratio_distance"] = float(np.mean([abs(np.log2(v)) for x in ratios.values() for v in x.values()]))
+        result["chosen"] = choose(result["rows"])
+        (out / "temperature.json").write_text(json.dumps(result, indent=2))
+        plot(result, out / "temperature.png")
         return
     out.mkdir(parents=True, exist_ok=True)
     result = sweep(a.runs, a.temperatures, a.split, out, a.data, a.max_clips, a.train_clips)

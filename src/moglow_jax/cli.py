@@ -122,6 +122,10 @@ def _style_section(args) -> None:
 
 
 def cmd_evaluate(args) -> int:
+    from .synthesis.generate import DEFAULT_TEMPERATURE
+
+    given = args.temperature  # None: the default (a deterministic model is then not warned about it)
+    args.temperature = DEFAULT_TEMPERATURE if given is None else given
     if not args.judge and args.style_strength != "1":
         raise ValueError("--style-strength applies to the style evaluation only: give --judge (a folder written by "
                          "`moglow-jax judge`) with it")
@@ -145,7 +149,7 @@ def cmd_evaluate(args) -> int:
     from .evaluation.evaluate import evaluate_runs
 
     out = evaluate_runs(args.runs, args.out, args.split, args.data, args.bvh_dir, args.samples, args.max_clips, args.seed,
-                        args.temperature, args.on_mismatch, lock=not args.no_foot_locking)
+                        given, args.on_mismatch, lock=not args.no_foot_locking)
     print(json.dumps(out["summary"], indent=2))
     if not args.bvh_dir:
         _style_section(args)
@@ -197,7 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--csv", default=None, help="CSV of waypoints 'x,z' in metres (overrides --path)")
     s.add_argument("--speed", type=float, default=1.2, help="walking speed along the path, m/s (default 1.2)")
     s.add_argument("--frames", type=int, default=600, help="frames to generate at the run's frame rate (any number)")
-    s.add_argument("--temperature", type=float, default=1.0, help="scale of the prior's standard deviation, >= 0")
+    s.add_argument("--temperature", type=float, default=None,
+                   help="scale of the prior's standard deviation, >= 0 (default 0.3, chosen on validation by the "
+                        "naturalness judge; 1.0 samples the model's own distribution)")
     s.add_argument("--samples", type=int, default=1, help="independent samples along the same path")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--style", default=None,
@@ -240,8 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "or skip it with a warning")
     e.add_argument("--data", default=None, help="dataset folder")
     e.add_argument("--samples", type=int, default=3, help="samples per real clip's controls (for diversity)")
-    e.add_argument("--temperature", type=float, default=1.0,
-                   help="scale of the sampled latents (default 1.0; the deterministic LSTM ignores it)")
+    e.add_argument("--temperature", type=float, default=None,
+                   help="scale of the sampled latents (default 0.3, as `sample`; the deterministic LSTM ignores it)")
     e.add_argument("--max-clips", type=int, default=0,
                    help="limit the clips, spread over the split (0: all); with --paths, the real clips compared with")
     e.add_argument("--seed", type=int, default=0)

@@ -30,6 +30,7 @@ from ..data import sampler as S
 from ..data.features import Skeleton, place_poses
 from ..models import registry
 from ..runs.run_dir import Run, load_params
+from ..synthesis.generate import DEFAULT_TEMPERATURE
 from ..synthesis.styles import strengthen, style_strengths, style_vector
 from . import metrics as M
 from .likelihood import evaluate_windows
@@ -62,8 +63,9 @@ def check_same_features(loaded) -> None:
                              f"({cfg.features} against {cfg0.features}); evaluate them separately")
 
 
-def generate_along_clips(cfg, params, normaliser, clips, samples: int, seed: int, tau: int, temperature: float = 1.0,
-              style_strength: float | dict = 1.0) -> list[tuple]:
+def generate_along_clips(cfg, params, normaliser, clips, samples: int, seed: int, tau: int,
+                         temperature: float = DEFAULT_TEMPERATURE,
+                         style_strength: float | dict = 1.0) -> list[tuple]:
     """Per clip: local poses ``(S, F - tau, J, 3)`` for frames ``tau ..`` of the clip and their sampled contacts
     ``(S, F - tau, 4)`` (``None`` for a model without them).
 
@@ -134,12 +136,14 @@ def locked_metrics(worlds: list[np.ndarray], contacts: list, joints, fps: float,
 
 
 def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samples=3, max_clips=0, seed=0,
-                  temperature: float = 1.0, on_mismatch: str = "stop", lock: bool = True) -> dict:
-    """``temperature`` scales every sampled latent (MoGlow, the fixed-length model and the Gaussian LSTM);
-    the deterministic LSTM ignores it. ``bvh_dir``: a folder of the user's BVH files instead of a split, each
-    checked against the runs' skeleton (:mod:`moglow_jax.data.folders`); ``on_mismatch``: ``stop`` at a file that
-    does not fit, or ``skip`` it with a warning. Clips too short to score are named in ``left_out`` (and warned
-    about). ``lock``: also the metrics after foot locking (``*_locked``)."""
+                  temperature: float | None = None, on_mismatch: str = "stop", lock: bool = True) -> dict:
+    """``temperature`` (default :data:`~moglow_jax.synthesis.generate.DEFAULT_TEMPERATURE`) scales every sampled latent
+    (MoGlow, the fixed-length model and the Gaussian LSTM); the deterministic LSTM ignores it. ``bvh_dir``: a
+    folder of the user's BVH files instead of a split, each checked against the runs' skeleton
+    (:mod:`moglow_jax.data.folders`); ``on_mismatch``: ``stop`` at a file that does not fit, or ``skip`` it with
+    a warning. Clips too short to score are named in ``left_out`` (and warned about). ``lock``: also the metrics
+    after foot locking (``*_locked``)."""
+    given, temperature = temperature, DEFAULT_TEMPERATURE if temperature is None else temperature
     if not (math.isfinite(temperature) and temperature >= 0):
         raise ValueError(f"evaluate: temperature must be a finite number >= 0, got {temperature}")
     out_dir = Path(out_dir)
@@ -177,7 +181,7 @@ def evaluate_runs(runs, out_dir, split="test", data_dir=None, bvh_dir=None, samp
         name = f"{cfg.model_type} ({run.name})"
         spec = registry.spec(cfg.model_type)
         row = {}
-        if not spec.stochastic and temperature != 1.0:
+        if not spec.stochastic and given is not None:
             row["ignored"] = [f"temperature {temperature:g}: {cfg.model_type} is deterministic"]
             warnings.warn(f"evaluate: {name} ignores the temperature {temperature:g} (deterministic)", stacklevel=2)
         windows = S.all_windows(clips, normaliser, context + NLL_FRAMES)

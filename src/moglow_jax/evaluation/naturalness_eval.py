@@ -17,6 +17,7 @@ from ..data import bones
 from ..data import dataset as D
 from ..data.features import place_poses, rot_y
 from ..runs.run_dir import Run, load_params
+from ..synthesis.generate import DEFAULT_TEMPERATURE
 from .evaluate import check_same_features, generate_along_clips, read_clips
 from .naturalness import DEFAULT_JUDGE, JudgeSettings, delivered, run_judge, sanity_rows, summary_header, write_report
 from .naturalness_features import motion_windows
@@ -45,7 +46,8 @@ def sample_clips(cfg, params, normaliser, clips, tau: int, temperature: float, s
     return out
 
 
-def evaluate_naturalness(runs, out_dir, split: str = "test", data_dir=None, bvh_dir=None, temperature: float = 1.0,
+def evaluate_naturalness(runs, out_dir, split: str = "test", data_dir=None, bvh_dir=None,
+                         temperature: float = DEFAULT_TEMPERATURE,
                          max_clips: int = 0, max_train_clips: int = 0, seed: int = 0,
                          settings: JudgeSettings = DEFAULT_JUDGE, sanity: bool = True,
                          on_mismatch: str = "stop") -> dict:

@@ -26,6 +26,7 @@ from ..data.features import place_poses
 from ..models import registry
 from ..runs.run_dir import load_params
 from ..synthesis import paths as P
+from ..synthesis.generate import DEFAULT_TEMPERATURE
 from . import metrics as M
 from .evaluate import locked_metrics, motion_metrics
 
@@ -86,7 +87,8 @@ def _starts(cfg, normaliser, clips, content: str, count: int, start: str) -> tup
 
 
 def evaluate_paths(runs, out_dir, path_names=tuple(P.BUILT_IN), csv_files=(), speeds=None, frames: int = 400,
-                   samples: int = 3, temperature: float = 1.0, seed: int = 0, rollout_frames: int = 10_000,
+                   samples: int = 3, temperature: float = DEFAULT_TEMPERATURE, seed: int = 0,
+                   rollout_frames: int = 10_000,
                    data_dir=None, split: str = "test", start: str = "real", lock: bool = True,
                    max_clips: int = 0) -> dict:
     """Score ``runs`` along paths; writes ``paths.json`` and ``paths.md`` to ``out_dir`` and returns the summary.

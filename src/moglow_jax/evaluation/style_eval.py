@@ -29,6 +29,7 @@ from ..data.starts import style_starts
 from ..models import registry
 from ..runs.run_dir import Run, load_params
 from ..synthesis import paths as P
+from ..synthesis.generate import DEFAULT_TEMPERATURE
 from ..synthesis.styles import strengthen, style_strengths, style_vector
 from .evaluate import generate_along_clips, motion_metrics
 from .paths import CONTENT, SPEEDS
@@ -104,7 +105,7 @@ def path_start_poses(run: Run, cfg, start: str, data_dir) -> tuple[str, np.ndarr
 
 
 def evaluate_style(runs, out_dir, judge_dir, split: str = "test", data_dir=None, samples: int = 2, max_clips: int = 0,
-                   seed: int = 0, temperature: float = 1.0, path_names=("straight", "circle"),
+                   seed: int = 0, temperature: float = DEFAULT_TEMPERATURE, path_names=("straight", "circle"),
                    path_frames: int = 200, start: str = "style", path_samples: int | None = None,
                    path_speed: str = "walk", style_strength: float | dict = 1.0) -> dict:
     """Score the style control of style-conditioned ``runs`` with the judge in ``judge_dir``; ``start`` (``style``,

@@ -25,6 +25,11 @@ from ..runs.run_dir import Run
 from . import paths, render
 from .styles import check_strength, strengthen, style_vector
 
+#: The sampling temperature of ``sample``, ``evaluate`` and the demo: chosen on the validation split by the
+#: naturalness judge (experiments/naturalness/README.md: the judge tells every temperature's samples from capture,
+#: and its per-joint table is nearest to capture at 0.3 for both the ``cpu`` and the ``demo`` preset).
+DEFAULT_TEMPERATURE = 0.3
+
 
 def generate_poses(cfg, params, normaliser, controls_world: np.ndarray, num_samples: int, temperature: float, seed: int,
                    style=None, start_poses: np.ndarray | None = None,
@@ -95,7 +100,7 @@ def ignored_requests(run: Run, cfg, styled: bool, style, style_strength: float, 
                          f"style (train a run with --set condition_on_style=true)")
     spec = registry.spec(cfg.model_type)
     ignored = []
-    if not spec.stochastic and temperature != 1.0:
+    if not spec.stochastic and temperature is not None:
         ignored.append(f"temperature {temperature:g}: {cfg.model_type} is deterministic, its samples do not depend on it")
     if start is not None and not spec.autoregressive:
         ignored.append(f"start {start}: the {cfg.model_type} model samples its windows from the controls alone")
@@ -122,7 +127,7 @@ def start_style(request) -> str:
     return STYLES[int(np.argmax(style_vector(request)))]
 
 
-def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float = 1.0,
+def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600, temperature: float | None = None,
              num_samples: int = 1, seed: int = 0, speed: float = 1.2, csv_file: str | None = None,
              render_frames: int = 300, style: str | None = None, bvh: bool = False, bvh_fps: float | None = None,
              foot_locking: bool = True, start: str | None = None, style_strength: float = 1.0) -> dict:
@@ -148,6 +153,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     autoregressive = spec.autoregressive
     styled = bool(getattr(cfg, "condition_on_style", False))
     ignored = ignored_requests(run, cfg, styled, style, style_strength, temperature, start)
+    temperature = DEFAULT_TEMPERATURE if temperature is None else temperature
     start = start or "walk"
     saved = run.start(start_style(style) if styled else None) if start == "walk" and autoregressive else None
     if not autoregressive:
