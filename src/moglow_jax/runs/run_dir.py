@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import pretrained
 from ..data.dataset import Normaliser
 from ..data.rig import RIG_FILE, Rig, load_rig
 from .config import TrainConfig
@@ -64,6 +65,10 @@ class Run:
 
     def __init__(self, path):
         text, self.step = str(path), None
+        self.pretrained = text.startswith(pretrained.PREFIX)
+        if self.pretrained:  # a model shipped with the package (moglow_jax.pretrained)
+            self.path = pretrained.resolve(text)
+            return
         pinned = re.fullmatch(r"(.+)@(\d+)", text)
         if pinned and not Path(text).exists():  # a directory really named "x@12" is still itself
             text, self.step = pinned.group(1), int(pinned.group(2))
@@ -228,7 +233,11 @@ class Run:
 
         if not self.exists():
             raise RunError(f"{self.path} is not a run directory (no {CONFIG_FILE})")
+        if self.pretrained:
+            pretrained.verify(self.path)  # before any of its files is read
         cfg, normaliser = self.config(), self.normaliser()
+        if self.pretrained:
+            return cfg, self._upgrade(cfg, pretrained.load_params(self.path)), normaliser
         restored = self._restore(self.checkpoint_manager(), ocp.args.StandardRestore())
         return cfg, self._upgrade(cfg, restored["params"]), normaliser
 
