@@ -59,3 +59,31 @@ def feature_cache(tmp_path_factory):
     """One cache of featurised clips for every test that trains or evaluates (fresh per test session and worker,
     so the splits are featurised once, not once per module)."""
     return tmp_path_factory.mktemp("features")
+
+
+#: Three training steps of the tiny preset at the smallest sizes: a run to read, sample and evaluate, not a model.
+QUICK_RUN = ["steps=3", "batch_size=4", "window_frames=16", "max_clips=4", "hidden=8", "val_every=100", "val_windows=4",
+             "checkpoint_every=100", "log_every=1"]
+
+
+@pytest.fixture(scope="session")
+def tiny_run(data_dir, feature_cache, tmp_path_factory):
+    """``tiny_run(model_type)``: a :data:`QUICK_RUN` run of that model (MoGlow with two flow steps and a two-frame
+    lookahead), trained once per test process on first use and shared by the tests that only read runs."""
+    from moglow_jax import cli
+
+    root = tmp_path_factory.mktemp("tiny_runs")
+    runs = {}
+
+    def get(model: str = "moglow"):
+        if model not in runs:
+            extra = ["flow_steps=2", "lookahead=2"] if model == "moglow" else []
+            args = ["train", "--preset", "tiny", "--model-type", model, "--data", str(data_dir), "--run",
+                    str(root / model), "--quiet"]
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setenv("MOGLOW_CACHE", str(feature_cache))
+                assert cli.main(args + sum((["--set", o] for o in QUICK_RUN + extra), [])) == 0
+            runs[model] = root / model
+        return runs[model]
+
+    return get

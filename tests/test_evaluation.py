@@ -83,19 +83,11 @@ def test_spread_of_real_clips_with_similar_controls():
     assert np.isnan(M.similar_control_spread([pose], [root], [ctrl], identity, 32, 2)["spread_m"])
 
 
-QUICK = ["steps=3", "batch_size=4", "window_frames=16", "max_clips=4", "hidden=8", "val_every=100",
-         "val_windows=4", "checkpoint_every=100", "log_every=1"]
 
 
-def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsys, feature_cache):
+def test_evaluate_command_writes_a_report(data_dir, tmp_path, monkeypatch, capsys, feature_cache, tiny_run):
     monkeypatch.setenv("MOGLOW_CACHE", str(feature_cache))
-    runs = []
-    for model in ("moglow", "lstm_mse"):
-        run = tmp_path / model
-        args = ["train", "--preset", "tiny", "--model-type", model, "--data", str(data_dir), "--run", str(run), "--quiet"]
-        extra = ["flow_steps=2", "lookahead=2"] if model == "moglow" else []  # windows of tau + lookahead context
-        assert cli.main(args + sum((["--set", o] for o in QUICK + extra), [])) == 0
-        runs.append(str(run))
+    runs = [str(tiny_run("moglow")), str(tiny_run("lstm_mse"))]  # MoGlow: windows of tau + lookahead context
     out = tmp_path / "eval"
     assert cli.main(["evaluate", "--runs", *runs, "--data", str(data_dir), "--split", "val", "--max-clips", "2",
                      "--samples", "2", "--out", str(out)]) == 0

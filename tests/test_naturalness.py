@@ -14,8 +14,6 @@ from moglow_jax.data.features import BANDAI_PARENTS, parent_indices
 from moglow_jax.evaluation import naturalness as N
 from moglow_jax.evaluation import naturalness_features as NF
 
-from .test_evaluation import QUICK
-
 
 @given(seed=st.integers(0, 2**31 - 1), n=st.sampled_from([5, 40]))
 def test_auc_is_the_probability_a_generated_window_scores_higher(seed, n):
@@ -51,11 +49,9 @@ def test_window_features_and_the_arm_swing_change():
     assert NF.window_features(local[:30], local[:30], joints, parents, 20.0, 40, 20)[1].shape == (0, 21, 4)
 
 
-def test_judge_sanity_rows_and_an_early_checkpoint(data_dir, tmp_path, monkeypatch, feature_cache):
+def test_judge_sanity_rows_and_an_early_checkpoint(data_dir, tmp_path, monkeypatch, feature_cache, tiny_run):
     monkeypatch.setenv("MOGLOW_CACHE", str(feature_cache))
-    run = tmp_path / "early"
-    args = ["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet"]
-    assert cli.main(args + sum((["--set", o] for o in QUICK), [])) == 0
+    run = tiny_run("moglow")  # three training steps: a model far from capture
     out = tmp_path / "eval"
     assert cli.main(["evaluate", "--runs", str(run), "--data", str(data_dir), "--split", "val", "--max-clips", "30",
                      "--samples", "1", "--naturalness", "--naturalness-train-clips", "60", "--temperature", "1.0",
@@ -68,9 +64,9 @@ def test_judge_sanity_rows_and_an_early_checkpoint(data_dir, tmp_path, monkeypat
     swing = rows["real, arm swing 0.8x"]
     assert swing["all"]["auc"] >= 0.8 and swing["pose"]["auc"] >= 0.75, swing
     assert swing["skeleton"]["auc"] <= 0.75, swing  # the bones keep their lengths: only the swing tells
-    for name in ("moglow (early)", "moglow (early), delivered"):
+    for name in ("moglow (moglow)", "moglow (moglow), delivered"):
         assert rows[name]["all"]["auc"] >= 0.95, (name, rows[name])
-    ratios = summary["rows"]["moglow (early)"]["joint_ratios"]
+    ratios = summary["rows"]["moglow (moglow)"]["joint_ratios"]
     assert len(ratios) == 21 and set(ratios["Hand_L"]) == set(NF.MEASURES)
     report = (out / "naturalness" / "naturalness.md").read_text()
     assert "| real + 1 cm noise |" in report and (out / "naturalness" / "joint_ratios.png").stat().st_size > 1000

@@ -7,22 +7,10 @@ import pytest
 
 from moglow_jax import cli
 
-from .test_evaluation import QUICK
-
 
 @pytest.fixture(scope="module")
-def runs(data_dir, tmp_path_factory, feature_cache):
-    root = tmp_path_factory.mktemp("requests")
-    out = {}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MOGLOW_CACHE", str(feature_cache))
-        for model in ("moglow", "lstm_mse", "fixed"):
-            run = root / model
-            args = ["train", "--preset", "tiny", "--model-type", model, "--data", str(data_dir), "--run", str(run),
-                    "--quiet"]
-            assert cli.main(args + sum((["--set", o] for o in QUICK), [])) == 0
-            out[model] = run
-    return out
+def runs(tiny_run):
+    return {model: tiny_run(model) for model in ("moglow", "lstm_mse", "fixed")}
 
 
 def _sample(run, out, *extra):

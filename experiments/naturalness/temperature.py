@@ -69,8 +69,10 @@ def plot(result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     panels = [("skate_fraction", "skating fraction"), ("stance_fraction", "stance fraction"), ("jerk_ms3", "jerk (m/s³)"),
-              ("diversity_m", "spread between samples (m)"), ("auc", "judge ROC AUC (raw / delivered)")]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.3))
+              ("diversity_m", "spread between samples (m)"), ("auc", "judge ROC AUC (raw / delivered)"),
+              ("ratio_distance", "judge: mean |log2(generated / real)| per joint")]
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.6))
+    axes = axes.ravel()
     for ax, (key, label) in zip(axes, panels):
         for name in dict.fromkeys(r["run"] for r in result["rows"]):
             rows = sorted((r for r in result["rows"] if r["run"] == name), key=lambda r: r["temperature"])
@@ -80,9 +82,9 @@ def plot(result: dict, path: Path) -> None:
                 ax.plot(ts, [r["auc_delivered"]["all"] for r in rows], "s--", color=line.get_color())
             else:
                 ax.plot(ts, [r[key] for r in rows], "o-", label=name)
-        reference = 0.5 if key == "auc" else result["real"].get(key)
+        reference = {"auc": 0.5, "ratio_distance": 0.0}.get(key, result["real"].get(key))
         if reference is not None:
-            ax.axhline(reference, color="k", ls=":", lw=1, label="real" if key != "auc" else "chance")
+            ax.axhline(reference, color="k", ls=":", lw=1, label="real")
         ax.set_xlabel("temperature")
         ax.set_title(label, fontsize=9)
     axes[0].legend(fontsize=7)

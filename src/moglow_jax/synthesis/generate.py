@@ -171,6 +171,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     root, controls = paths.make_path(path, total, cfg.fps, speed, csv_file, cfg.root_sigma_s, cfg.heading_sigma_s)
     raw_poses, contacts = generate_poses(cfg, params, normaliser, controls, num_samples, temperature, seed, style,
                                          None if saved is None else saved["pose_vectors"], style_strength)
+    root = root[: raw_poses.shape[1]]  # a lookahead model reads controls past its last generated frame
     # The model outputs joint positions, whose bones stretch: everything written out is on the rig's bone lengths
     # (the raw output is kept as world_positions_raw).
     lengths = rigid_lengths(run, parents, None if saved is None else saved["pose_vectors"], raw_poses)
