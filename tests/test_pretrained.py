@@ -8,8 +8,9 @@ import warnings
 import numpy as np
 import pytest
 
-from moglow_jax import cli, pretrained
+from moglow_jax import cli
 from moglow_jax.data.bvh import read_bvh
+from moglow_jax.runs import pretrained
 
 
 def test_pretrained_cpu_samples_a_walk_with_no_training(tmp_path):

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from moglow_jax import pretrained
 from moglow_jax.evaluation.evaluate import evaluate_runs
+from moglow_jax.runs import pretrained
 
 TABLE_CLIPS = 24
 KEYS = ("nll_nats_per_dim", "stance_fraction", "skate_fraction", "jerk_ms3", "skate_fraction_locked", "diversity_m")
@@ -80,7 +80,8 @@ def main() -> None:
     folder = pretrained.HERE / a.name
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     command = f"{a.train_command}\npython experiments/pretrained/make_pretrained.py --run {a.run} --name {a.name}"
-    pretrained.export(a.run, folder, command=command, commit=commit, licence_dir=a.data)
+    run = Run(a.run)
+    pretrained.export(run.load()[1], run.path, folder, command=command, commit=commit, licence_dir=a.data)
     seeds = [measure(f"pretrained:{a.name}", s, a.data) for s in (0, 1, 2)]
     full = measure(a.run, 0, a.data)
     table = {k: {"mean": float(np.mean([s[k] for s in seeds])), "std": float(np.std([s[k] for s in seeds])),

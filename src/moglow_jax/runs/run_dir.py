@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import pretrained
 from ..data.dataset import Normaliser
 from ..data.rig import RIG_FILE, Rig, load_rig
+from . import pretrained
 from .config import TrainConfig
 
 CONFIG_FILE = "config.json"
