@@ -15,7 +15,7 @@ import json
 import warnings
 from pathlib import Path
 
-import numpy as np
+from moglow_jax.evaluation.naturalness import ratio_distance
 
 KEYS = ("skate_fraction", "stance_fraction", "jerk_ms3", "diversity_m", "skate_fraction_locked")
 
@@ -40,8 +40,7 @@ def sweep(runs, temperatures, split, out, data=None, max_clips=0, train_clips=0,
                 continue
             auc = judged["rows"][name]["auc"]
             taken = judged["rows"][name + ", delivered"]["auc"]
-            ratios = judged["rows"][name]["joint_ratios"]
-            distance = float(np.mean([abs(np.log2(v)) for r in ratios.values() for v in r.values()]))
+            distance = ratio_distance(judged["rows"][name]["joint_ratios"])
             rows.append({"run": name, "temperature": t, **{k: row.get(k) for k in KEYS}, "ratio_distance": distance,
                          "auc": {k: v["auc"] for k, v in auc.items()}, "auc_interval": [auc["all"]["low"], auc["all"]["high"]],
                          "auc_delivered": {k: v["auc"] for k, v in taken.items()}})
@@ -111,8 +110,7 @@ def main() -> None:
         for r in result["rows"]:
             if "ratio_distance" not in r:
                 judged = json.loads((out / f"naturalness_T{r['temperature']:g}" / "naturalness.json").read_text())
-                ratios = judged["rows"][r["run"]]["joint_ratios"]
-                r["ratio_distance"] = float(np.mean([abs(np.log2(v)) for x in ratios.values() for v in x.values()]))
+                r["ratio_distance"] = ratio_distance(judged["rows"][r["run"]]["joint_ratios"])
         result["chosen"] = choose(result["rows"])
         (out / "temperature.json").write_text(json.dumps(result, indent=2))
         plot(result, out / "temperature.png")

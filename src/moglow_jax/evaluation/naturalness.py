@@ -142,12 +142,21 @@ def with_arm_swing(local: np.ndarray, joints, parents, factor: float) -> np.ndar
 # ------------------------------------------------------------------------------------------ report
 
 
+def ratio_distance(ratios: dict) -> float:
+    """How far a per-joint table (:func:`~.naturalness_features.joint_ratios`) is from capture's: the mean of
+    ``|log2(generated / real)|`` over joints and measures (0: every median as capture's; 0.26: 20% off on average).
+    Graded where the AUC is saturated at 1."""
+    return float(np.mean([abs(np.log2(v)) for r in ratios.values() for v in r.values()]))
+
+
 def format_table(rows: dict) -> list[str]:
-    lines = ["| motion | AUC (95% interval) | " + " | ".join(ASPECTS) + " |", "|---" * (len(ASPECTS) + 2) + "|"]
+    lines = ["| motion | AUC (95% interval) | " + " | ".join(ASPECTS) + " | per-joint distance |",
+             "|---" * (len(ASPECTS) + 3) + "|"]
     for name, row in rows.items():
         a = row["auc"]
+        distance = f"{ratio_distance(row['joint_ratios']):.3f}" if row.get("joint_ratios") else "–"
         lines.append(f"| {name} | {a['all']['auc']:.3f} ({a['all']['low']:.3f}-{a['all']['high']:.3f}) | "
-                     + " | ".join(f"{a[k]['auc']:.3f}" for k in ASPECTS) + " |")
+                     + " | ".join(f"{a[k]['auc']:.3f}" for k in ASPECTS) + f" | {distance} |")
     return lines
 
 
@@ -163,7 +172,8 @@ def write_report(out_dir: Path, summary: dict) -> None:
     lines = [f"# Naturalness: real against generated 2 s windows, scored on {summary['scored']}", "",
              f"{summary['train_clips']} training clips, {summary['scored_clips']} scored clips; windows of "
              f"{s['window_frames']} frames every {s['hop_frames']}; temperature {summary['temperature']}. ROC AUC of the "
-             "fixed judge (`moglow_jax/evaluation/naturalness.py`): 0.5 cannot tell, 1.0 tells every window.", ""]
+             "fixed judge (`moglow_jax/evaluation/naturalness.py`): 0.5 cannot tell, 1.0 tells every window. Per-joint "
+             "distance: the mean |log2(generated / real)| of the per-joint medians below (0: as capture).", ""]
     lines += format_table(summary["rows"])
     with_ratios = {k: v for k, v in summary["rows"].items() if v.get("joint_ratios")}
     for name, row in with_ratios.items():
