@@ -45,8 +45,10 @@ def child_xla_flags() -> str:
 
 
 def child_env(**extra) -> dict:
-    """A minimal environment for a test's subprocess: the system PATH, :func:`child_xla_flags` and the run's XLA
-    compilation cache (``scripts/test`` sets one), plus ``extra``."""
-    cache = {k: os.environ[k] for k in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
-             if k in os.environ}
-    return {"PATH": "/usr/bin:/bin", "XLA_FLAGS": child_xla_flags(), **cache, **extra}
+    """A minimal environment for a test's subprocess: the system PATH, :func:`child_xla_flags`, the run's XLA
+    compilation cache (``scripts/test`` sets one) and this process's OpenBLAS settings (a machine that pins
+    ``OPENBLAS_CORETYPE`` computes with that kernel: a child on another kernel rounds numpy's sums differently, and
+    a run resumed across the two would not be bit-equal), plus ``extra``."""
+    keep = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+    inherited = {k: v for k, v in os.environ.items() if k in keep or k.startswith("OPENBLAS_")}
+    return {"PATH": "/usr/bin:/bin", "XLA_FLAGS": child_xla_flags(), **inherited, **extra}
