@@ -47,14 +47,16 @@ def _carried(cfg, normaliser, clip):
     return q * normaliser.pose_std + normaliser.pose_mean, log_r
 
 
-@pytest.mark.parametrize("weight", ["previous", "current", "either", "both"])
-def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x64):
+@pytest.mark.parametrize(("weight", "joint"), [("previous", "own"), ("current", "own"), ("either", "own"),
+                                               ("both", "own"), ("either", "foot"), ("previous", "foot")])
+def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, joint, x64):
     """Independent of the carry's own algebra: for each joint in contact (in the previous frame, in the frame itself
-    with ``weight="current"``, in either with ``"either"``, in both with ``"both"``) the point the carry draws it
+    with ``weight="current"``, in either with ``"either"``, in both with ``"both"``; with ``joint="foot"`` where
+    its heel or its toe is) the point the carry draws it
     to, placed on the current root (features.place_poses), is that joint's previous world position, by the factor r
     saved with the model; joints not in contact and every other feature pass unchanged (mu 0, r 1)."""
     clips, normaliser, cfg = real
-    cfg = replace(cfg, carry=replace(cfg.carry, weight=weight))
+    cfg = replace(cfg, carry=replace(cfg.carry, weight=weight, joint=joint))
     tau, joints = cfg.tau, clips[0].features.skeleton.pose_joints
     ratio = np.log(np.asarray(cfg.carry.planted_scale) / np.asarray(cfg.carry.swing_scale))
     for clip in clips:
@@ -65,7 +67,9 @@ def test_a_planted_joint_is_drawn_to_its_previous_world_position(real, weight, x
         world_predicted = F.place_poses(predicted, f.root[tau:])
         for j, name in enumerate(CARRIED_JOINTS):
             k = joints.index(name)
-            before, now = f.contacts[tau - 1 : -1, j] > 0.5, f.contacts[tau:, j] > 0.5
+            foot = [i for i, n in enumerate(CARRIED_JOINTS) if n[-1] == name[-1]] if joint == "foot" else [j]
+            before = (f.contacts[tau - 1 : -1, foot] > 0.5).any(-1)
+            now = (f.contacts[tau:, foot] > 0.5).any(-1)
             planted = {"previous": before, "current": now, "either": before | now, "both": before & now}[weight]
             assert planted.sum() > 10 and (~planted).sum() > 10
             np.testing.assert_allclose(world_predicted[planted, k], world_before[planted, k], atol=1e-9)

@@ -52,6 +52,20 @@ WEIGHTS = ("previous", "current", "either", "both")
 SWINGS = ("step", "acceleration")
 #: How a contact feature becomes the weight ``w``: clipped to [0, 1], or 1 above the contact level and 0 below.
 CONTACT_READS = ("clipped", "level")
+#: Whose contact a joint is weighted by: its own, or its foot's (the larger of its heel's and its toe's), so that the
+#: heel and the toe of a foot are drawn toward where they stood together and the foot's bone keeps its length.
+JOINT_READS = ("own", "foot")
+#: The carried joints of each foot, as index pairs into ``CARRIED_JOINTS`` (heel, toe).
+FEET = tuple((CARRIED_JOINTS.index(f"Foot_{s}"), CARRIED_JOINTS.index(f"Toes_{s}")) for s in ("L", "R"))
+
+
+def foot_weights(xp, w):
+    """Weights ``(..., J)`` of the carried joints with each foot's heel and toe given the larger of their two."""
+    out = [None] * len(CARRIED_JOINTS)
+    for heel, toe in FEET:
+        both = xp.maximum(w[..., heel], w[..., toe])
+        out[heel] = out[toe] = both
+    return xp.stack(out, axis=-1)
 
 
 def _check_choice(setting: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -59,14 +73,15 @@ def _check_choice(setting: str, value: str, allowed: tuple[str, ...]) -> None:
         raise ValueError(f"{setting} must be one of {', '.join(allowed)}, got {value!r}")
 
 
-def check_settings(swing: str, weight: str, planted_factor: float, contact: str = "clipped") -> None:
+def check_settings(swing: str, weight: str, planted_factor: float, contact: str = "clipped", joint: str = "own") -> None:
     """Names the first of the carry's settings (``foot_carry_swing``, ``foot_carry_weight``,
-    ``foot_carry_planted_factor``, ``foot_carry_contact``) that is not one the carry accepts."""
+    ``foot_carry_planted_factor``, ``foot_carry_contact``, ``foot_carry_joint``) that is not one the carry accepts."""
     _check_choice("foot_carry_swing", swing, SWINGS)
     _check_choice("foot_carry_weight", weight, WEIGHTS)
     if not (np.isfinite(planted_factor) and planted_factor > 0):
         raise ValueError(f"foot_carry_planted_factor must be a positive number, got {planted_factor!r}")
     _check_choice("foot_carry_contact", contact, CONTACT_READS)
+    _check_choice("foot_carry_joint", joint, JOINT_READS)
 
 
 def carried_position(xp, p, control):
@@ -87,7 +102,8 @@ class FootCarry:
     contact, ``planted_scale`` and ``swing_scale`` (``s_planted``, ``s_swing``: normalised units, per coordinate);
     ``control_mean``, ``control_std``: of ``(lateral, forward, dtheta)``; ``weight``: whose contact weights the
     map (:data:`WEIGHTS`); ``contact``: how a contact becomes the weight (:data:`CONTACT_READS`; runs saved before
-    the setting were trained with ``"clipped"``).
+    the setting were trained with ``"clipped"``); ``joint``: whose contact weights each joint (:data:`JOINT_READS`;
+    runs saved before the setting: ``"own"``).
     """
 
     index: tuple[tuple[int, int, int], ...]
@@ -102,13 +118,15 @@ class FootCarry:
     control_std: tuple[float, float, float]
     weight: str = "previous"
     contact: str = "clipped"
+    joint: str = "own"
 
     def __post_init__(self):
         _check_choice("foot_carry_weight", self.weight, WEIGHTS)
         _check_choice("foot_carry_contact", self.contact, CONTACT_READS)
+        _check_choice("foot_carry_joint", self.joint, JOINT_READS)
         # From JSON lists become tuples, so the configuration stays hashable.
         for f in fields(self):
-            if f.name in ("weight", "contact"):
+            if f.name in ("weight", "contact", "joint"):
                 continue
             cast = int if f.name.endswith("index") else float
             value = np.asarray(getattr(self, f.name), dtype=np.float64)
@@ -127,7 +145,7 @@ class FootCarry:
 
     @classmethod
     def fit(cls, features, normaliser, pose_joints, swing: str = "step", weight: str = "previous",
-            planted_factor: float = 1.0, contact: str = "clipped") -> FootCarry:
+            planted_factor: float = 1.0, contact: str = "clipped", joint: str = "own") -> FootCarry:
         """The carry for a model of ``normaliser``'s features (:class:`moglow_jax.data.dataset.Normaliser`) whose
         joints are ``pose_joints``, with ``planted_scale`` and ``swing_scale`` measured on ``features`` (the training
         clips' :class:`~moglow_jax.data.features.Features`). ``swing``: the swinging spread is that of ``x_t - x_{t-1}``
@@ -136,9 +154,10 @@ class FootCarry:
         contact in the previous frame (``"previous"``), in the frame itself (``"current"``), in either
         (``"either"``) or in both (``"both"``) is set. ``planted_factor``: ``planted_scale`` is this factor times the
         measured spread (below 1: a harder pull; the likelihood is exact for any positive factor). ``contact``: how
-        the map reads a contact (:data:`CONTACT_READS`). A skeleton without the carried joints or contacts, or with
+        the map reads a contact (:data:`CONTACT_READS`); ``joint``: whose contact (:data:`JOINT_READS`). A skeleton
+        without the carried joints or contacts, or with
         their features dropped as constant, is an error naming what is missing."""
-        check_settings(swing, weight, planted_factor, contact)
+        check_settings(swing, weight, planted_factor, contact, joint)
         joints = list(pose_joints)
         missing = [n for n in CARRIED_JOINTS if n not in joints]
         if missing or normaliser.num_contacts != len(CARRIED_JOINTS):
@@ -157,7 +176,8 @@ class FootCarry:
         for f in features:
             x, p = f.poses[first:, joint_index], f.poses[first - 1 : -1, joint_index]
             before, now = f.contacts[first - 1 : -1] > 0.5, f.contacts[first:] > 0.5
-            down = {"previous": before, "current": now, "either": before | now, "both": before & now}[weight][..., None]
+            down = {"previous": before, "current": now, "either": before | now, "both": before & now}[weight]
+            down = (foot_weights(np, down.astype(float)) > 0.5 if joint == "foot" else down)[..., None]
             planted.append(np.where(down, x - carried_position(np, p, f.controls[first:]), np.nan))
             moved = x - p if swing == "step" else x - 2 * p + f.poses[:-2, joint_index]
             swung.append(np.where(down, np.nan, moved))
@@ -171,7 +191,8 @@ class FootCarry:
         planted_scale = np.maximum(planted_factor * spreads[0] / std, 1e-3)
         return cls(model_index[full], model_index[contact_cols], normaliser.pose_mean[full], std,
                    normaliser.pose_mean[contact_cols], normaliser.pose_std[contact_cols], planted_scale,
-                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight, contact)
+                   np.maximum(spreads[1] / std, 1e-3), normaliser.control_mean, normaliser.control_std, weight, contact,
+                   joint)
 
     def affine(self, cond, pose_dim: int, tau: int, control_dim: int, pose=None):
         """``(mu, log_sigma)``, each ``(..., pose_dim)`` in normalised units, such that ``x_t = mu + exp(log_sigma) * f``
@@ -201,6 +222,8 @@ class FootCarry:
             w = jnp.maximum(contact(prev), contact(pose))
         else:
             w = jnp.minimum(contact(prev), contact(pose))
+        if self.joint == "foot":
+            w = foot_weights(jnp, w)
         q = (carried_position(jnp, p, control) - const(self.mean)) / const(self.std)
         log_sigma = w[..., None] * jnp.log(const(self.planted_scale) / const(self.swing_scale))
         mu = (1 - jnp.exp(log_sigma)) * q

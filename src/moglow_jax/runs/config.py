@@ -90,6 +90,9 @@ class TrainConfig:
     #: between 0 and 1 holds the joint or lets it swing, never half pulls it; the ``demo`` and ``cpu`` presets).
     #: Measured in experiments/locomotion/README.md.
     foot_carry_contact: str = "clipped"
+    #: Whose contact weights each carried joint (models.foot_carry.JOINT_READS): its own ("own"; runs saved before the
+    #: setting) or its foot's, the larger of its heel's and toe's ("foot": the foot drawn as one piece).
+    foot_carry_joint: str = "own"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -283,7 +286,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
     if (kind != "moglow" or not cfg.foot_contacts) and "foot_carry" not in dict(pairs):
         cfg = replace(cfg, foot_carry=False)  # the presets' carry is MoGlow's, and it reads the contacts
     for key, default in (("foot_carry_swing", "step"), ("foot_carry_weight", "previous"),
-                         ("foot_carry_planted_factor", 1.0), ("foot_carry_contact", "clipped")):
+                         ("foot_carry_planted_factor", 1.0), ("foot_carry_contact", "clipped"),
+                         ("foot_carry_joint", "own")):
         if not cfg.foot_carry and key not in dict(pairs):
             cfg = replace(cfg, **{key: default})  # no effect without a carry: the value runs saved before it load with
     if "pose_dim" not in {k.removeprefix("model.") for k, _ in pairs} and hasattr(cfg.model, "pose_dim"):
@@ -294,7 +298,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
 
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor,
-                        cfg.foot_carry_contact)
+                        cfg.foot_carry_contact, cfg.foot_carry_joint)
     if not registry.spec(cfg.model_type).masks_frames:  # the presets' padded windows are MoGlow's
         for key in ("min_window_frames", "clip_end_frames"):
             if key not in dict(pairs):

@@ -68,7 +68,7 @@ def with_carry(cfg: TrainConfig, train: list, normaliser: D.Normaliser) -> Train
         raise ValueError(f"foot_carry=true is a MoGlow setting; model_type {cfg.model_type!r} has no carry")
     carry = FootCarry.fit([c.features for c in train], normaliser, train[0].features.skeleton.pose_joints,
                           cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor,
-                          cfg.foot_carry_contact)
+                          cfg.foot_carry_contact, cfg.foot_carry_joint)
     return replace(cfg, model=replace(cfg.model, carry=carry))
 
 
