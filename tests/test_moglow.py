@@ -375,3 +375,21 @@ def test_masked_nll_is_the_nll_of_the_window_cut_at_its_padding(name, x64):
     # An all-real mask is the plain mean.
     full = mg.nll(cfg, params, poses, controls, g, frame_mask=jnp.ones((2, 14)))
     np.testing.assert_allclose(float(full), float(mg.nll(cfg, params, poses, controls, g)), rtol=1e-12)
+
+
+def test_control_noise_perturbs_the_training_controls_only():
+    """``control_noise``: the training loss is the NLL of the batch with noise of that size on its controls, drawn
+    from the step's key (the dropout mask unchanged); evaluation reads the controls as they are."""
+    cfg = replace(TINY, control_noise=0.3)
+    params, poses, controls, _ = make(cfg, batch=4, frames=40)
+    spec = registry.spec("moglow")
+    key = jax.random.PRNGKey(7)
+    noise = spec.noise(cfg, key, 4, 40)
+    np.testing.assert_array_equal(noise["keep"], spec.noise(TINY, key, 4, 40)["keep"])
+    assert noise["controls"].shape == (4, 40, 3) and abs(float(noise["controls"].std()) - 0.3) < 0.05
+    batch = {"poses": poses, "controls": controls}
+    loss = spec.loss(cfg, params, batch, noise)
+    expected = mg.nll(cfg, params, poses, controls + noise["controls"], pose_keep=noise["keep"])
+    np.testing.assert_allclose(loss, expected, rtol=1e-6)
+    assert abs(float(loss) - float(spec.loss(cfg, params, batch, {"keep": noise["keep"]}))) > 1e-4
+    np.testing.assert_allclose(spec.eval_nll(cfg, params, batch), mg.nll(cfg, params, poses, controls), rtol=1e-6)

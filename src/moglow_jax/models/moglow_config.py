@@ -28,6 +28,9 @@ class MoGlowConfig:
     dropout: float = 0.7
     #: The probability that a training window loses its whole pose history (:func:`windows.dropout_mask`).
     history_dropout: float = 0.0
+    #: Training only: Gaussian noise of this standard deviation (normalised units) added to every control the model
+    #: reads, so that it does not lean on the capture's exact control (a drawn path's is never that exact).
+    control_noise: float = 0.0
     #: The couplings' conditioner, by name (:data:`moglow_jax.flows.sequence_conditioners.NETWORKS`).
     network: Literal["lstm", "gru", "ff", "tcn", "gtcn"] = "lstm"
     two_biases: bool = True

@@ -76,6 +76,20 @@ def _dropout_noise(cfg, key, batch, frames):
     return {"keep": windows.dropout_mask(cfg, key, batch, frames)} if windows.uses_dropout(cfg) else {}
 
 
+def _moglow_noise(cfg, key, batch, frames):
+    """Data dropout, and (``cfg.control_noise``) the noise added to the controls, from one step's key: the dropout
+    mask from the key itself (as before the control noise existed), the noise from a key folded from it."""
+    out = _dropout_noise(cfg, key, batch, frames)
+    if cfg.control_noise > 0:
+        shape = (batch, frames, cfg.control_dim)
+        out["controls"] = cfg.control_noise * jax.random.normal(jax.random.fold_in(key, 1), shape)
+    return out
+
+
+def _noisy_controls(batch, noise):
+    return batch["controls"] + noise["controls"].astype(batch["controls"].dtype) if "controls" in noise else batch["controls"]
+
+
 def _autoregressive_context(cfg) -> int:
     return cfg.tau + cfg.lookahead
 
@@ -86,10 +100,10 @@ _MOGLOW = ModelSpec(
     presets=moglow.PRESETS,
     context_frames=_autoregressive_context,
     init=lambda cfg, key, b: moglow.init(cfg, key, b["poses"], b["controls"], b.get("global_cond")),
-    loss=lambda cfg, p, b, noise: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond"),
+    loss=lambda cfg, p, b, noise: moglow.nll(cfg, p, b["poses"], _noisy_controls(b, noise), b.get("global_cond"),
                                              pose_keep=noise.get("keep"), frame_mask=b.get("frame_mask")),
     eval_nll=lambda cfg, p, b: moglow.nll(cfg, p, b["poses"], b["controls"], b.get("global_cond")),
-    noise=_dropout_noise,
+    noise=_moglow_noise,
     rollout=moglow.sample,
     upgrade_params=moglow.upgrade_params,
     counted_frames=windows.counted_frames,
