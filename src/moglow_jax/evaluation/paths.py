@@ -30,7 +30,7 @@ from ..synthesis.generate import DEFAULT_TEMPERATURE
 from . import metrics as M
 from .evaluate import locked_metrics, motion_metrics
 
-#: Walking and running speeds (m/s): the data's typical speeds (``experiments/locomotion/README.md``).
+#: Walking and running speeds (m/s): the data's typical speeds (``experiments/locomotion/HISTORY.md``).
 SPEEDS = {"walk": 1.2, "run": 2.6}
 CONTENT = {"walk": ("walk", "walk-turn-left", "walk-turn-right"), "run": ("run",)}
 PIECE_FRAMES = 64

@@ -111,7 +111,7 @@ class MoGlowConfig:
 PRESETS: dict[str, MoGlowConfig] = {
     "paper": MoGlowConfig(),
     "small": MoGlowConfig(flow_steps=8, hidden=128, dropout=0.7),
-    # From the settings study on the validation split (experiments/locomotion/README.md): the gated temporal
+    # From the settings study on the validation split (experiments/locomotion/HISTORY.md): the gated temporal
     # convolution (64-frame receptive field) without data dropout reached the best validation NLL and motion
     # metrics per CPU-hour, and its bounded activations keep long rollouts finite.
     "cpu": MoGlowConfig(flow_steps=8, hidden=128, num_layers=6, network="gtcn", dropout=0.0),

@@ -39,7 +39,7 @@ class TrainConfig:
     #: 0: every training window lies inside one clip, so clips shorter than ``tau + window_frames`` frames are left
     #: out (at 10 + 70 frames, 218 of the capture's 255 training runs, every run of five of its seven styles). N > 0: a
     #: window may run past its clip's end as long as N of its predicted frames are the clip's; the rest is padding,
-    #: left out of the loss (data.sampler.WindowSampler; MoGlow only). Measured in experiments/locomotion/README.md.
+    #: left out of the loss (data.sampler.WindowSampler; MoGlow only). Measured in experiments/locomotion/HISTORY.md.
     min_window_frames: int = 0
     #: Frames at each end of every training clip left out of the loss (they still condition the frames after them;
     #: MoGlow only): with ``root_ends="truncate"`` the smoothed root's Gaussian is cut at a clip's ends, so there the
@@ -47,7 +47,7 @@ class TrainConfig:
     #: Gaussian's 3 sigma at 20 fps.
     clip_end_frames: int = 0
     #: The frames the normaliser is fitted on: "all" (every frame of the training clips) or "counted" (without the
-    #: ``clip_end_frames`` at each end, the frames the loss counts). Measured in experiments/locomotion/README.md.
+    #: ``clip_end_frames`` at each end, the frames the loss counts). Measured in experiments/locomotion/HISTORY.md.
     normaliser_frames: str = "all"
     peak_lr: float = 1e-3
     warmup: int = 1000
@@ -64,13 +64,13 @@ class TrainConfig:
     #: How those Gaussians treat a clip's ends (data.features.smooth_track): "reflect" extends the tracks by point
     #: reflection first, as the synthetic paths are, so the root neither lags nor slows there; "truncate" (runs saved
     #: before, and the default: the gait along drawn paths is better with it) renormalises the kernel over the frames
-    #: there are. Measured in experiments/locomotion/README.md.
+    #: there are. Measured in experiments/locomotion/HISTORY.md.
     root_ends: str = "truncate"
     #: The heel and toe contacts of both feet as four more pose features (data.features.foot_contacts).
     foot_contacts: bool = True
     #: MoGlow only: each foot joint in contact is drawn toward where it stood in the world in the previous frame
     #: (models.foot_carry); the model's ``carry`` is fitted to the training data and saved with the run. On in the
-    #: ``cpu`` and ``demo`` presets (experiments/locomotion/README.md); runs saved before it load without it.
+    #: ``cpu`` and ``demo`` presets (experiments/locomotion/HISTORY.md); runs saved before it load without it.
     foot_carry: bool = False
     #: The carry's swinging spread (models.foot_carry.FootCarry.fit): "step" (frame-to-frame motion; the ``demo``
     #: preset) or "acceleration" (departure from constant velocity; the ``cpu`` preset), each chosen on validation.
@@ -79,16 +79,16 @@ class TrainConfig:
     #: the conditioning alone), "current" (the frame's own sampled contact: the frame a foot lifts swings freely) or
     #: "either" (the larger: the frame a foot lands is held too; the ``demo`` and ``cpu`` presets) or "both" (the
     #: smaller: only a joint in contact in both frames is held; its landing and lift swing freely), each measured on
-    #: validation in experiments/locomotion/README.md.
+    #: validation in experiments/locomotion/HISTORY.md.
     foot_carry_weight: str = "previous"
     #: The carry's planted spread is this factor times the one measured on the training data (models.foot_carry):
     #: below 1 a planted joint is drawn harder toward where it stood (the likelihood stays exact for any positive
-    #: factor; only what the flow finds easy to express changes). Measured in experiments/locomotion/README.md.
+    #: factor; only what the flow finds easy to express changes). Measured in experiments/locomotion/HISTORY.md.
     foot_carry_planted_factor: float = 1.0
     #: How the carry reads a contact as its weight (models.foot_carry.CONTACT_READS): the number clipped to [0, 1]
     #: ("clipped"; runs saved before the setting) or set above the contact level 0.5 ("level": a sampled contact
     #: between 0 and 1 holds the joint or lets it swing, never half pulls it; the ``demo`` and ``cpu`` presets).
-    #: Measured in experiments/locomotion/README.md.
+    #: Measured in experiments/locomotion/HISTORY.md.
     foot_carry_contact: str = "clipped"
     #: Whose contact weights each carried joint (models.foot_carry.JOINT_READS): its own ("own"; runs saved before the
     #: setting) or its foot's, the larger of its heel's and toe's ("foot": the foot drawn as one piece).
@@ -168,11 +168,11 @@ TRAIN_PRESETS = {
     # The paper's recipe (for a GPU): batch 100, 80k steps, Noam peak 1e-3 after 1000 warm-up steps.
     "paper": dict(steps=80_000, batch_size=100, window_frames=70, peak_lr=1e-3, warmup=1000, floor_lr=1e-4,
                   checkpoint_every=2000, val_every=2000),
-    # The LSTM recipe at CPU sizes (4,500 steps); wall times are in experiments/locomotion/README.md.
+    # The LSTM recipe at CPU sizes (4,500 steps); wall times are in experiments/locomotion/HISTORY.md.
     "small": dict(steps=4500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4),
     # The best recipe found for a 2-core CPU (MoGlow: the temporal convolution at the `small` sizes without data
     # dropout, the foot carry, every clip trained on with its ends out of the loss): 1,500 steps, the checkpoint
-    # chosen on the validation paths (wall times and the choice in experiments/locomotion/README.md).
+    # chosen on the validation paths (wall times and the choice in experiments/locomotion/HISTORY.md).
     "cpu": dict(steps=1500, batch_size=32, window_frames=70, peak_lr=1e-3, warmup=500, floor_lr=1e-4, foot_carry=True,
                 foot_carry_swing="acceleration", foot_carry_weight="either", foot_carry_contact="level",
                 min_window_frames=30, clip_end_frames=12),
