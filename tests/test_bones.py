@@ -53,7 +53,7 @@ def test_stretch_reports_the_bones_off_their_length():
     lengths = np.r_[np.nan, rng.uniform(0.05, 0.4, len(PARENTS) - 1)]
     rigid = bones.make_rigid(rng.normal(0, 0.3, (50, len(PARENTS), 3)), PARENTS, lengths)
     report = bones.stretch(rigid, PARENTS)
-    assert report["bone_dev_max_m"] < 1e-9 and report["bone_stretched_frames"] == 0.0
+    assert report["bone_dev_max_m"] < 1e-9 and report["bone_stretched_frames"] == 0  # a share of frames: none
     toe = list(BANDAI_PARENTS).index("Toes_L")
     stretched = rigid.copy()
     stretched[:5, toe] += 0.05 * (rigid[:5, toe] - rigid[:5, PARENTS[toe]]) / lengths[toe]  # 5 cm longer in 5 frames
