@@ -198,7 +198,7 @@ def write_report(out_dir: Path, summary: dict) -> None:
     (out_dir / "naturalness.md").write_text("\n".join(lines) + "\n")
 
 
-def run_judge(name: str, real: tuple[Windows, Windows], generated: tuple[Windows, Windows], joints,
+def run_judge(real: tuple[Windows, Windows], generated: tuple[Windows, Windows], joints,
               settings: JudgeSettings, ratios: bool = True) -> dict:
     """One row: the judge's AUCs for ``generated`` (train, scored) against ``real`` (train, scored) windows, and the
     per-joint ratios on the scored windows."""
@@ -224,11 +224,11 @@ def sanity_rows(real_motions: tuple[list, list], roots: tuple[list, list], joint
 
     halves = [halves(m, r) for m, r in zip(real_motions, roots)]
     rows["real: half of the clips against the other half"] = run_judge(
-        "real", (halves[0][0], halves[1][0]), (halves[0][1], halves[1][1]), joints, settings, ratios=False)
+        (halves[0][0], halves[1][0]), (halves[0][1], halves[1][1]), joints, settings, ratios=False)
     for label, change in (("real + 1 cm noise", lambda p, i: with_noise(p, 0.01, settings.seed + i)),
                           ("real, arm swing 0.8x", lambda p, i: with_arm_swing(p, joints, parents, 0.8))):
         fake = [cut([change(p, i) for i, p in enumerate(m)], r) for m, r in zip(real_motions, roots)]
-        rows[label] = run_judge(label, (real[0], real[1]), (fake[0], fake[1]), joints, settings, ratios=False)
+        rows[label] = run_judge((real[0], real[1]), (fake[0], fake[1]), joints, settings, ratios=False)
     return rows
 
 

@@ -95,7 +95,7 @@ def evaluate_naturalness(runs, out_dir, split: str = "test", data_dir=None, bvh_
         gen = tuple(cut([(rigid(c.features.poses[tau:]), place_poses(rigid(c.features.poses[tau:]), c.features.root[tau:]))
                          for c in h])
                     for h in halves)
-        rows[str(bvh_dir)] = run_judge(str(bvh_dir), real, gen, joints, settings)
+        rows[str(bvh_dir)] = run_judge(real, gen, joints, settings)
     for run, cfg, params, normaliser in ([] if bvh_dir else loaded):
         name = f"{cfg.model_type} ({run.name})"
         lengths = Run(run).bone_lengths()
@@ -111,8 +111,8 @@ def evaluate_naturalness(runs, out_dir, split: str = "test", data_dir=None, bvh_
             raw.append(cut([(p, place_poses(p, r)) for (p, _), r in kept]))
             locked = [(delivered(p, r, c, joints, parents, lengths, fps), r) for (p, c), r in kept]
             taken.append(cut([(to_local(w, r), w) for w, r in locked]))
-        rows[name] = run_judge(name, real, tuple(raw), joints, settings)
-        rows[name + ", delivered"] = run_judge(name, real, tuple(taken), joints, settings)
+        rows[name] = run_judge(real, tuple(raw), joints, settings)
+        rows[name + ", delivered"] = run_judge(real, tuple(taken), joints, settings)
     summary = summary_header(bvh_dir or split, len(train), len(scored_real), temperature, settings) | {"rows": rows}
     write_report(out_dir, summary)
     return summary

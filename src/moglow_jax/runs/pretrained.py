@@ -80,8 +80,7 @@ def _decode(layout, arrays):
 
 
 def load_params(folder: Path):
-    """The parameters of a pretrained folder (float32), its files verified first."""
-    verify(folder)
+    """The parameters of a pretrained folder (float32); call :func:`verify` first (``Run.load`` does)."""
     with np.load(folder / PARAMS) as z:
         arrays = {k: z[k].astype(np.float32) for k in z.files}
     return _decode(json.loads((folder / LAYOUT).read_text()), arrays)

@@ -149,8 +149,7 @@ def generate(run_dir, out_dir, path: str = "figure-eight", num_frames: int = 600
     check_strength(style_strength)
     run = Run(run_dir)
     cfg, params, normaliser = run.load()
-    spec = registry.spec(cfg.model_type)
-    autoregressive = spec.autoregressive
+    autoregressive = registry.spec(cfg.model_type).autoregressive
     styled = bool(getattr(cfg, "condition_on_style", False))
     ignored = ignored_requests(run, cfg, styled, style, style_strength, temperature, start)
     temperature = DEFAULT_TEMPERATURE if temperature is None else temperature
