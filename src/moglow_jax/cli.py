@@ -164,6 +164,36 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _serve(app, args, what: str) -> int:
+    from .live.server import serve
+
+    print(f"moglow-jax {what}: open http://{args.host}:{args.port}/ in a browser (Ctrl+C stops)", file=sys.stderr,
+          flush=True)
+    serve(app, args.host, args.port)
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from .live.character import LiveModel
+    from .live.server import ServerSettings, create_app
+
+    print(f"loading {args.run} and compiling its step ...", file=sys.stderr, flush=True)
+    settings = ServerSettings(args.host, args.port, args.max_sessions, args.idle_timeout, args.seed)
+    return _serve(create_app(LiveModel.load(args.run), settings=settings), args, "serve")
+
+
+def cmd_view(args) -> int:
+    from .live.recorded import load_motions
+    from .live.server import ServerSettings, create_app
+
+    return _serve(create_app(motions=load_motions(args.files), settings=ServerSettings(args.host, args.port)), args, "view")
+
+
+def _add_server_args(p) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8765, help="port (default 8765)")
+
+
 def cmd_download(args) -> int:
     from .data.download import download
 
@@ -286,6 +316,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "path's, whatever style was asked for)")
     j.add_argument("--quiet", action="store_true")
     j.set_defaults(func=cmd_judge)
+
+    v = sub.add_parser("serve", help="a web page where a person steers a trained MoGlow run live (keys, gamepad, drawn paths)")
+    v.add_argument("--run", required=True, help="run directory of a trained moglow model (RUN@STEP, pretrained:cpu)")
+    _add_server_args(v)
+    v.add_argument("--max-sessions", type=int, default=16, help="characters live at once (default 16)")
+    v.add_argument("--idle-timeout", type=float, default=300.0, help="close a page silent for this many seconds (300)")
+    v.add_argument("--seed", type=int, default=0, help="random seed of the first character (each next one: +1)")
+    v.set_defaults(func=cmd_serve)
+
+    w = sub.add_parser("view", help="the same page playing recorded motion: samples.npz files and BVH files, side by side")
+    w.add_argument("files", nargs="+", help="samples.npz (from sample or a live recording) or .bvh / .bvh.gz files")
+    _add_server_args(w)
+    w.set_defaults(func=cmd_view)
 
     d = sub.add_parser("download", help="fetch the Bandai-Namco dataset 2 (verified, resumable)")
     d.add_argument("--dest", required=True, help="destination folder")
