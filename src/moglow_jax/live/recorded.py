@@ -5,7 +5,8 @@ the reader accepts, as world joint positions in metres, Y up.
   present, else ``world_positions``), with the file's ``joints``, ``parents`` and ``fps``.
 * BVH: every joint but the End Sites (and a top root that is not the hips) by forward kinematics. The units and
   the up axis come from the figure: the axis along which it is tallest (median over frames of its extent) is up,
-  and a Z-up file is turned to Y up; its height says metres (0.6-3) or centimetres (60-300). Any other figure is refused, naming the file.
+  and a Z-up file is turned to Y up; its height says metres (0.6-3) or centimetres (60-300). Any other figure is
+  refused, naming the file.
 """
 
 from __future__ import annotations
