@@ -191,3 +191,16 @@ def test_online_locking_leaves_capture_nearly_alone(data_dir):
         disp.append(np.linalg.norm(locked - world, axis=-1).ravel())
     disp = np.concatenate(disp)
     assert np.percentile(disp, 99) <= 0.01 and disp.max() <= 0.03, (np.percentile(disp, 99), disp.max())
+
+
+def test_serve_and_view_name_what_they_cannot_use(tmp_path, capsys):
+    from moglow_jax import cli
+
+    assert cli.main(["serve", "--run", str(tmp_path / "missing")]) == 2
+    assert "missing" in capsys.readouterr().err
+    notes = tmp_path / "notes.txt"
+    notes.write_text("x")
+    assert cli.main(["view", str(notes)]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--max-sessions"):
+        ServerSettings(max_sessions=0)

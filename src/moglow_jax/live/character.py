@@ -62,6 +62,7 @@ class LiveModel:
     parents: list[int]
     lengths: np.ndarray
     step: object = field(repr=False)
+    name: str = ""  # the run as the user named it (pretrained:cpu, ~/runs/a@4500)
 
     @classmethod
     def load(cls, run_spec) -> LiveModel:
@@ -74,7 +75,7 @@ class LiveModel:
         lengths = rigid_lengths(run, parents, None if start is None else start["pose_vectors"],
                                 np.zeros((1, len(joints), 3)))
         model = cls(run, cfg, params, normaliser, moglow.generation_plan(cfg.model, params), list(joints), list(parents),
-                    np.asarray(lengths, np.float64), _step_fn(cfg.model))
+                    np.asarray(lengths, np.float64), _step_fn(cfg.model), str(run_spec))
         Character(model).advance()  # compiles the step before the first person connects
         return model
 

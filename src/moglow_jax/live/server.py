@@ -191,7 +191,7 @@ def create_app(model: LiveModel | None = None, motions: list[dict] | None = None
             return JSONResponse({"mode": "view", "motions": [m["name"] for m in motions]})
         cfg = model.cfg
         styles = list(STYLES) if model.styled else None
-        return JSONResponse({"mode": "live", "run": str(model.run.path), "fps": model.fps, "joints": model.joints,
+        return JSONResponse({"mode": "live", "run": model.name or str(model.run.path), "fps": model.fps, "joints": model.joints,
                              "parents": model.parents, "styles": styles, "lookahead": cfg.model.lookahead,
                              "temperature": DEFAULT_TEMPERATURE, "sessions": len(state.sessions),
                              "max_sessions": settings.max_sessions})

@@ -22,11 +22,21 @@ scene.add(new THREE.HemisphereLight(0xffffff, 0x8090a0, 2.2));
 const sun = new THREE.DirectionalLight(0xffffff, 1.6);
 sun.position.set(3, 8, 2);
 scene.add(sun);
-const grid = new THREE.GridHelper(200, 200, 0x6f7b88, 0xaab4be);
-grid.position.y = 0.004;
-scene.add(grid);
-const ground = new THREE.Mesh(new THREE.PlaneGeometry(400, 400), new THREE.MeshStandardMaterial({ color: 0xf4f6f8, roughness: 1 }));
-ground.position.y = -0.02;
+// The ground: a 1 m grid drawn into a repeating texture (lines of a GridHelper vanish in software WebGL).
+function gridTexture() {
+  const c = document.createElement('canvas');
+  c.width = c.height = 128;
+  const g = c.getContext('2d');
+  g.fillStyle = '#f3f5f7'; g.fillRect(0, 0, 128, 128);
+  g.strokeStyle = '#aab4be'; g.lineWidth = 3; g.strokeRect(0, 0, 128, 128);
+  const t = new THREE.CanvasTexture(c);
+  t.wrapS = t.wrapT = THREE.RepeatWrapping;
+  t.repeat.set(200, 200);
+  t.anisotropy = 8;
+  t.colorSpace = THREE.SRGBColorSpace;
+  return t;
+}
+const ground = new THREE.Mesh(new THREE.PlaneGeometry(200, 200), new THREE.MeshBasicMaterial({ map: gridTexture() }));
 ground.rotation.x = -Math.PI / 2;
 scene.add(ground);
 
