@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     model = LiveModel.load(args.run)
     rows = []
-    with BackgroundServer(create_app(model, settings=ServerSettings(max_sessions=max(args.clients)))) as url:
+    with BackgroundServer(create_app(model, settings=ServerSettings(max_viewers=max(args.clients)))) as url:
         for n in args.clients:
             r = run_clients(url, n, args.seconds)
             row = {"clients": n, "fps_min": min(r["fps"]), "fps_mean": float(np.mean(r["fps"])),

@@ -92,7 +92,7 @@ def test_memory_stays_flat_over_10000_frames(model):
 
 
 def test_server_frames_bad_messages_and_recording(model, tmp_path):
-    app = create_app(model, settings=ServerSettings(max_sessions=2))
+    app = create_app(model, settings=ServerSettings(max_viewers=2))
     with BackgroundServer(app) as url, websockets.connect(_ws_url(url), max_size=2**24) as ws:
         hello = _next(ws, "hello")
         assert hello["joints"] == model.joints and hello["fps"] == model.fps
@@ -129,13 +129,13 @@ def test_server_frames_bad_messages_and_recording(model, tmp_path):
 
 
 def test_sessions_are_bounded_and_idle_ones_are_closed(model):
-    app = create_app(model, settings=ServerSettings(max_sessions=1, idle_timeout_s=1.0))
+    app = create_app(model, settings=ServerSettings(max_viewers=1, idle_timeout_s=1.0))
     with BackgroundServer(app) as url:
         with websockets.connect(_ws_url(url)) as first:
             _next(first, "frame")
             with websockets.connect(_ws_url(url)) as second:
                 full = _next(second, "error")
-                assert "full" in full["message"] and "--max-sessions" in full["message"]
+                assert "full" in full["message"] and "--max-viewers" in full["message"]
             assert _next(first, "frame")  # the first is unaffected
             idle = _next(first, "error", timeout=10)
             assert "idle" in idle["message"]
@@ -202,5 +202,5 @@ def test_serve_and_view_name_what_they_cannot_use(tmp_path, capsys):
     notes.write_text("x")
     assert cli.main(["view", str(notes)]) == 2
     assert "notes.txt" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="--max-sessions"):
-        ServerSettings(max_sessions=0)
+    with pytest.raises(ValueError, match="--max-viewers"):
+        ServerSettings(max_viewers=0)

@@ -178,7 +178,7 @@ def cmd_serve(args) -> int:
     from .live.server import ServerSettings, create_app
 
     print(f"loading {args.run} and compiling its step ...", file=sys.stderr, flush=True)
-    settings = ServerSettings(args.host, args.port, args.max_sessions, args.idle_timeout, args.seed)
+    settings = ServerSettings(args.host, args.port, args.max_viewers, args.idle_timeout, args.seed)
     return _serve(create_app(LiveModel.load(args.run), settings=settings), args, "serve")
 
 
@@ -320,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("serve", help="a web page where a person steers a trained MoGlow run live (keys, gamepad, drawn paths)")
     v.add_argument("--run", required=True, help="run directory of a trained moglow model (RUN@STEP, pretrained:cpu)")
     _add_server_args(v)
-    v.add_argument("--max-sessions", type=int, default=16, help="characters live at once (default 16)")
+    v.add_argument("--max-viewers", type=int, default=16, help="characters live at once (default 16)")
     v.add_argument("--idle-timeout", type=float, default=300.0, help="close a page silent for this many seconds (300)")
     v.add_argument("--seed", type=int, default=0, help="random seed of the first character (each next one: +1)")
     v.set_defaults(func=cmd_serve)

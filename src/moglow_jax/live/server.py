@@ -7,7 +7,7 @@ character, ``/recordings/<token>/<file>`` a character's last recording.
 Each connection gets its own :class:`~.character.Character`. Its frames are made on a thread pool (the model's
 step releases the interpreter while it runs) and sent at the run's frame rate; messages (:mod:`.messages`) are
 checked on arrival, an error goes back on the socket and changes nothing, and the valid ones are applied between
-frames. At most ``max_sessions`` characters run at once (the next connection is told so and closed); a session
+frames. At most ``max_viewers`` characters run at once (the next connection is told so and closed); a session
 from which nothing (not even the page's heartbeat) has come for ``idle_timeout_s`` is closed.
 """
 
@@ -51,15 +51,15 @@ WS_MAX_BYTES = 4 * 1024 * 1024
 class ServerSettings:
     host: str = "127.0.0.1"
     port: int = 8765
-    max_sessions: int = 16
+    max_viewers: int = 16
     idle_timeout_s: float = 300.0
     seed: int = 0
 
     def __post_init__(self):
         if not 0 <= self.port <= 65535:
             raise ValueError(f"--port must be in 0-65535, got {self.port}")
-        if self.max_sessions < 1:
-            raise ValueError(f"--max-sessions must be at least 1, got {self.max_sessions}")
+        if self.max_viewers < 1:
+            raise ValueError(f"--max-viewers must be at least 1, got {self.max_viewers}")
         if not self.idle_timeout_s > 0:
             raise ValueError(f"--idle-timeout must be > 0 seconds, got {self.idle_timeout_s}")
 
@@ -194,7 +194,7 @@ def create_app(model: LiveModel | None = None, motions: list[dict] | None = None
         return JSONResponse({"mode": "live", "run": model.name or str(model.run.path), "fps": model.fps, "joints": model.joints,
                              "parents": model.parents, "styles": styles, "lookahead": cfg.model.lookahead,
                              "temperature": DEFAULT_TEMPERATURE, "sessions": len(state.sessions),
-                             "max_sessions": settings.max_sessions})
+                             "max_viewers": settings.max_viewers})
 
     motion_payload = None if motions is None else json.dumps(
         {"motions": [motion_json(m, 1.2 * i) for i, m in enumerate(motions)]})
@@ -219,10 +219,10 @@ def create_app(model: LiveModel | None = None, motions: list[dict] | None = None
             await ws.send_text(json.dumps({"type": "error", "message": "view serves recorded motion: no live character"}))
             await ws.close(1008)
             return
-        if len(state.sessions) >= settings.max_sessions:
+        if len(state.sessions) >= settings.max_viewers:
             await ws.send_text(json.dumps({"type": "error", "message": (
-                f"the server is full: {settings.max_sessions} characters are live; try again later (the server's "
-                f"--max-sessions sets how many)")}))
+                f"the server is full: {settings.max_viewers} characters are live; try again later (the server's "
+                f"--max-viewers sets how many)")}))
             await ws.close(1013)
             return
         number = next(state.counter)
