@@ -204,3 +204,19 @@ def test_serve_and_view_name_what_they_cannot_use(tmp_path, capsys):
     assert "notes.txt" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--max-viewers"):
         ServerSettings(max_viewers=0)
+
+
+def test_a_failing_character_is_reported_and_closed_and_the_others_go_on(model, monkeypatch):
+    original = Character.advance
+
+    def advance(self):
+        if self.seed == 0 and self.frame >= 5:
+            raise FloatingPointError("a broken step")
+        return original(self)
+
+    monkeypatch.setattr(Character, "advance", advance)
+    app = create_app(model, settings=ServerSettings(seed=0))
+    with BackgroundServer(app) as url, websockets.connect(_ws_url(url)) as broken, websockets.connect(_ws_url(url)) as fine:
+        assert "a broken step" in _next(broken, "error")["message"]
+        frames = [_next(fine, "frame")["frame"] for _ in range(10)]
+        assert frames[-1] > 5

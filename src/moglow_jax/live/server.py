@@ -134,6 +134,19 @@ class Session:
                          "npz": url + "samples.npz", "bvh": url + Path(files["bvh"]).name if "bvh" in files else None})
 
     async def frames(self) -> None:
+        """Make and send frames at the run's rate until the connection closes; a character that fails is reported
+        on its socket and closed, and the server goes on."""
+        try:
+            await self._frames()
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # noqa: BLE001 - whatever stops one character must not reach the others
+            if not self.closed:
+                with contextlib.suppress(Exception):
+                    await self.error(f"the character stopped: {type(e).__name__}: {e}")
+                    await self.ws.close(1011)
+
+    async def _frames(self) -> None:
         loop = asyncio.get_running_loop()
         model, period = self.state.model, 1.0 / self.state.model.fps
         due = loop.time()
