@@ -2,7 +2,8 @@
 
 Layers, lowest first: ``flows`` (bijectors) and ``hugepages``; ``models`` and ``data``; ``runs`` (run
 directories and configuration); ``synthesis`` (generation, paths, foot locking, BVH out); ``evaluation`` (which
-scores generated motion, along paths too); ``training``; ``cli``.
+scores generated motion, along paths too); ``training`` and ``live`` (the live page's server and characters);
+``cli``.
 """
 
 import ast
@@ -14,7 +15,7 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "moglow_jax"
 RANK = {"flows": 0, "hugepages": 0, "models": 1, "data": 1, "runs": 2, "synthesis": 3, "evaluation": 4,
-        "training": 5, "cli": 6}
+        "training": 5, "live": 5, "cli": 6}
 
 
 def _module_name(path: Path) -> str:

@@ -220,3 +220,30 @@ def test_a_failing_character_is_reported_and_closed_and_the_others_go_on(model, 
         assert "a broken step" in _next(broken, "error")["message"]
         frames = [_next(fine, "frame")["frame"] for _ in range(10)]
         assert frames[-1] > 5
+
+
+def test_a_style_conditioned_run_takes_styles_and_mixtures_live(data_dir, feature_cache, tmp_path, monkeypatch):
+    from moglow_jax import cli
+
+    monkeypatch.setenv("MOGLOW_CACHE", str(feature_cache))
+    sets = ["steps=3", "batch_size=4", "window_frames=10", "max_clips=14", "hidden=8", "flow_steps=2", "val_every=100",
+            "val_windows=4", "checkpoint_every=100", "condition_on_style=true"]
+    run = tmp_path / "styled"
+    assert cli.main(["train", "--preset", "tiny", "--data", str(data_dir), "--run", str(run), "--quiet",
+                     *[a for o in sets for a in ("--set", o)]]) == 0
+    styled = LiveModel.load(run)
+    assert styled.styled
+    a, b = Character(styled, seed=1), Character(styled, seed=1)
+    b.set_style("elderly=0.5,youthful=0.5")
+    np.testing.assert_allclose(np.asarray(b.state.global_cond)[0, [1, 6]], 0.5)
+    pa, pb = [np.array([c.advance()["positions"] for _ in range(20)]) for c in (a, b)]
+    assert not np.allclose(pa, pb)  # the style reaches the frames
+    with pytest.raises(ValueError, match="unknown style"):
+        b.set_style("sprightly")
+    with BackgroundServer(create_app(styled)) as url:
+        info = json.loads(urllib.request.urlopen(url + "/api/info").read())
+        assert "elderly" in info["styles"]
+        with websockets.connect(_ws_url(url)) as ws:
+            ws.send(json.dumps({"type": "style", "request": "elderly"}))
+            ws.send(json.dumps({"type": "style", "request": "sprightly"}))
+            assert "unknown style" in _next(ws, "error")["message"]

@@ -90,6 +90,16 @@ def test_a_person_steers_the_character_and_records_it(driver, tiny_run, tmp_path
         driver.save_screenshot(str(screenshot))
         assert not _blank(screenshot)
         driver.find_element("id", "record").click()
+        # Draw a path with the mouse: the character follows it.
+        from selenium.webdriver.common.action_chains import ActionChains
+
+        driver.find_element("id", "draw").click()
+        canvas = driver.find_element("css selector", "#scene canvas")
+        chain = ActionChains(driver).move_to_element_with_offset(canvas, 0, 120).click_and_hold()
+        for _ in range(10):
+            chain = chain.move_by_offset(20, -6)
+        chain.release().perform()
+        _wait(lambda: browser.page_state(driver)["following"], 10, "the character to follow the drawn path")
         recording = _wait(lambda: browser.page_state(driver)["recording"], 60, "the recording")
         assert recording["frames"] > 5 * model.fps
         bvh_file = driver.downloads / Path(recording["bvh"]).name

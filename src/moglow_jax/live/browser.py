@@ -46,4 +46,5 @@ def page_state(driver) -> dict:
     return driver.execute_script(
         "const m = window.moglow; return m ? JSON.parse(JSON.stringify({mode: m.mode, connected: m.connected, "
         "ready: m.ready, frames: m.frames, root: m.root, footprints: m.footprints, stats: m.stats, "
-        "fpsReceived: m.fpsReceived, recording: m.recording, errors: m.errors, view: m.view})) : null;")
+        "fpsReceived: m.fpsReceived, recording: m.recording, errors: m.errors, view: m.view, following: m.following})) "
+        ": null;")

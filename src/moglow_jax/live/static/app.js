@@ -5,7 +5,7 @@ import * as THREE from './vendor/three.module.min.js';
 const $ = (id) => document.getElementById(id);
 const page = window.moglow = {
   mode: null, connected: false, frames: 0, root: [0, 0, 0], footprints: 0, errors: [], stats: null,
-  fpsReceived: null, recording: null, steer: { speed: 0, turn: 0 }, view: null, ready: false,
+  fpsReceived: null, recording: null, steer: { speed: 0, turn: 0 }, view: null, ready: false, following: false,
 };
 const TURN_RATE = 0.8;  // rad/s for the turn keys
 const RUN_SPEED = 2.6;  // m/s with Shift (the capture's running pace)
@@ -238,7 +238,7 @@ function startLive(info) {
 function onMessage(msg) {
   if (msg.type === 'frame') {
     figure.set(msg.positions);
-    page.root = msg.root; page.frames += 1;
+    page.root = msg.root; page.frames += 1; page.following = msg.following;
     for (const [x, z] of msg.prints) addPrint(x, z, msg.root[2]);
     if (msg.ahead) aheadLine.setPoints(msg.ahead);
     if (!msg.following && !stroke && drawnLine.geometry.drawRange.count && !drawing) drawnLine.setPoints([]);
