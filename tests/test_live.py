@@ -247,3 +247,20 @@ def test_a_style_conditioned_run_takes_styles_and_mixtures_live(data_dir, featur
             ws.send(json.dumps({"type": "style", "request": "elderly"}))
             ws.send(json.dumps({"type": "style", "request": "sprightly"}))
             assert "unknown style" in _next(ws, "error")["message"]
+
+
+def test_a_recording_is_offered_at_its_limit_and_at_a_reset_never_dropped(model):
+    app = create_app(model)
+    with BackgroundServer(app) as url, websockets.connect(_ws_url(url)) as ws:
+        _next(ws, "frame")
+        (session,) = app.state.live.sessions.values()
+        session.character.max_record_frames = 8
+        ws.send(json.dumps({"type": "record", "on": True}))
+        full = _next(ws, "recording", timeout=60)
+        full = full if full["state"] == "ready" else _next(ws, "recording", timeout=60)
+        assert full["frames"] == 8 and "limit" in full["note"]
+        ws.send(json.dumps({"type": "record", "on": True}))
+        assert _next(ws, "recording")["state"] == "on"
+        ws.send(json.dumps({"type": "reset"}))
+        at_reset = _next(ws, "recording", timeout=60)
+        assert at_reset["state"] == "ready" and at_reset["frames"] >= 1 and at_reset["note"] is None

@@ -8,7 +8,8 @@ Each message is one JSON object (text, at most :data:`MAX_MESSAGE_BYTES`) with a
 ``temperature````value`` in [0, 2]
 ``style``      ``request``: a style or a mixture, ``elderly=0.5,youthful=0.5`` (style-conditioned runs)
 ``reset``      back to the start
-``record``     ``on``: true starts a recording, false ends it and offers it as BVH and ``samples.npz``
+``record``     ``on``: true starts a recording, false ends it and offers it as BVH and ``samples.npz`` (so do a
+               reset and the recording's limit, 10 minutes of frames)
 ``ping``       keeps an idle page's session open
 =============  =====================================================================================
 

@@ -86,6 +86,7 @@ class Session:
         self.token = secrets.token_urlsafe(12)
         self.recording_dir = Path(app_state.recordings) / self.token
         self.sent_at: list[float] = []
+        self.exports: set[asyncio.Task] = set()  # recordings being written (a reference keeps each task alive)
         self.closed = False
 
     async def send(self, payload: dict | str) -> None:
@@ -108,6 +109,8 @@ class Session:
             elif msg.type == "style":
                 c.set_style(v["request"])
             elif msg.type == "reset":
+                if c.recording is not None:  # what was recorded before the reset is offered, not dropped
+                    self.start_export(c.stop_recording())
                 c.reset()
                 await self.send({"type": "reset"})
             elif msg.type == "record":
@@ -115,22 +118,32 @@ class Session:
                     c.start_recording()
                     await self.send({"type": "recording", "state": "on"})
                 else:
-                    rec = c.stop_recording()
-                    asyncio.get_running_loop().create_task(self.export(rec))
+                    self.start_export(c.stop_recording())
         except (ValueError, LiveError) as e:
             await self.error(f"{msg.type}: {e}")
 
-    async def export(self, rec: dict | None) -> None:
+    def start_export(self, rec: dict | None, note: str | None = None) -> None:
+        self.exports.add(task := asyncio.get_running_loop().create_task(self.export(rec, note)))
+        task.add_done_callback(self.exports.discard)
+
+    async def export(self, rec: dict | None, note: str | None = None) -> None:
+        """Write a recording (BVH and samples.npz) on the pool and offer it to the page."""
         if rec is None:
             await self.send({"type": "recording", "state": "empty"})
             return
         loop = asyncio.get_running_loop()
         shutil.rmtree(self.recording_dir, ignore_errors=True)  # one recording kept per character
-        files = await loop.run_in_executor(self.state.executor, write_recording, self.state.model, rec, self.recording_dir)
+        try:
+            files = await loop.run_in_executor(self.state.executor, write_recording, self.state.model, rec,
+                                               self.recording_dir)
+        except Exception as e:  # noqa: BLE001 - reported on the socket; the character goes on
+            if not self.closed:
+                await self.error(f"record: could not write the recording ({type(e).__name__}: {e})")
+            return
         if self.closed:
             return
         url = f"/recordings/{self.token}/"
-        await self.send({"type": "recording", "state": "ready", "frames": files["frames"],
+        await self.send({"type": "recording", "state": "ready", "frames": files["frames"], "note": note,
                          "npz": url + "samples.npz", "bvh": url + Path(files["bvh"]).name if "bvh" in files else None})
 
     async def frames(self) -> None:
@@ -154,6 +167,9 @@ class Session:
             while self.pending:
                 await self.apply(self.pending.pop(0))
             frame = await loop.run_in_executor(self.state.executor, self.character.advance)
+            c = self.character
+            if c.recording is not None and len(c.recording["world"]) >= c.max_record_frames:
+                self.start_export(c.stop_recording(), f"the recording reached its limit of {c.max_record_frames} frames")
             n = frame["frame"]
             stats = None
             if n % STATS_EVERY == 1:

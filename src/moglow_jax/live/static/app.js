@@ -260,7 +260,7 @@ function onMessage(msg) {
     if (msg.state === 'ready') {
       page.recording = msg;
       const links = [['bvh', msg.bvh], ['samples.npz', msg.npz]].filter(([, href]) => href);
-      $('downloads').innerHTML = `${msg.frames} frames: ` + links.map(([n, href]) => `<a href="${href}" download>${n}</a>`).join(' · ');
+      $('downloads').innerHTML = (msg.note ? msg.note + '. ' : '') + `${msg.frames} frames: ` + links.map(([n, href]) => `<a href="${href}" download>${n}</a>`).join(' · ');
       $('downloads').querySelectorAll('a').forEach((a) => a.click());
     } else if (msg.state === 'empty') showError('record: nothing was recorded');
   }
