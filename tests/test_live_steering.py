@@ -153,3 +153,49 @@ def test_online_locking_holds_a_sliding_planted_foot_and_is_causal():
     flags = np.concatenate([np.ones((20, 4)), np.zeros((20, 4))])
     out2 = np.array([lifted(w, c)[0] for w, c in zip(world, flags)])
     np.testing.assert_allclose(out2[-10:], world[-10:], atol=1e-12)
+
+
+def test_view_reads_a_z_up_bvh_in_metres_as_y_up(tmp_path):
+    from moglow_jax.live.recorded import load_motions
+
+    text = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0.9
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 0 0.5
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT Head
+    {
+      OFFSET 0 0 0.3
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 0 0.1
+      }
+    }
+  }
+  JOINT Foot
+  {
+    OFFSET 0.1 0 -0.85
+    CHANNELS 3 Zrotation Xrotation Yrotation
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.05
+0 0 0 0 0 0 0 0 0 0 0 0 0 0 0
+0 0.1 0 0 0 0 0 0 0 0 0 0 0 0 0
+0 0.2 0 0 0 0 0 0 0 0 0 0 0 0 0
+"""
+    path = tmp_path / "zup.bvh"
+    path.write_text(text)
+    (motion,) = load_motions([path])
+    assert motion["joints"] == ["Hips", "Spine", "Head", "Foot"] and motion["parents"] == [-1, 0, 1, 0]
+    frames = motion["frames"]
+    np.testing.assert_allclose(frames[0, 2, 1] - frames[0, 3, 1], 0.8 + 0.85, atol=1e-9)  # head above the foot, along +Y
+    np.testing.assert_allclose(frames[:, 3, 1], 0.0, atol=1e-9)  # standing on the ground
+    np.testing.assert_allclose(np.diff(frames[:, 0, 2]), -0.1, atol=1e-9)  # +Y forward in the file is -Z here
+    assert motion["fps"] == pytest.approx(20.0)
