@@ -204,6 +204,12 @@ def test_serve_and_view_name_what_they_cannot_use(tmp_path, capsys):
     assert "notes.txt" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--max-viewers"):
         ServerSettings(max_viewers=0)
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        assert cli.main(["view", str(notes), "--port", str(port)]) == 2
+        assert f"--port {port}" in capsys.readouterr().err
 
 
 def test_a_failing_character_is_reported_and_closed_and_the_others_go_on(model, monkeypatch):

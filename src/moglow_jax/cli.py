@@ -175,8 +175,9 @@ def _serve(app, args, what: str) -> int:
 
 def cmd_serve(args) -> int:
     from .live.character import LiveModel
-    from .live.server import ServerSettings, create_app
+    from .live.server import ServerSettings, check_port, create_app
 
+    check_port(args.host, args.port)
     print(f"loading {args.run} and compiling its step ...", file=sys.stderr, flush=True)
     settings = ServerSettings(args.host, args.port, args.max_viewers, args.idle_timeout, args.seed)
     return _serve(create_app(LiveModel.load(args.run), settings=settings), args, "serve")
@@ -184,8 +185,9 @@ def cmd_serve(args) -> int:
 
 def cmd_view(args) -> int:
     from .live.recorded import load_motions
-    from .live.server import ServerSettings, create_app
+    from .live.server import ServerSettings, check_port, create_app
 
+    check_port(args.host, args.port)
     return _serve(create_app(motions=load_motions(args.files), settings=ServerSettings(args.host, args.port)), args, "view")
 
 

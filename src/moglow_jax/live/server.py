@@ -328,6 +328,18 @@ class BackgroundServer:
         self.thread.join(timeout=10)
 
 
+def check_port(host: str, port: int) -> None:
+    """A clear error, before anything is loaded, when ``host:port`` cannot be listened on."""
+    import socket
+
+    try:
+        with socket.create_server((host, port)):
+            pass
+    except OSError as e:
+        raise OSError(f"--host {host} --port {port}: cannot listen there ({e.strerror or e}); another server may "
+                      f"hold the port: choose another with --port") from None
+
+
 def serve(app, host: str, port: int) -> None:
     """Run ``app`` until interrupted (the address is printed by uvicorn's caller)."""
     import uvicorn
