@@ -156,20 +156,25 @@ def count_parameters(params) -> int:
 
 
 def carry_normalise(cfg: MoGlowConfig, x: Array, cond: Array) -> tuple[Array, Array]:
-    """``((x - mu) / sigma, -sum(log sigma))`` of the foot carry (:mod:`.foot_carry`): what the flow models, and the
-    carry's log-determinant per frame; ``(x, 0)`` for a model without one."""
+    """What the flow models of the pose ``x``, and the carries' log-determinant per frame: the bone carry's
+    normalising map (:mod:`.bone_carry`), then the foot carry's ``(x - mu) / sigma`` (:mod:`.foot_carry`, adding
+    ``-sum(log sigma)``); ``(x, 0)`` for a model without either."""
+    log_det = jnp.zeros((), x.dtype)
+    if cfg.bone_carry is not None:
+        x, log_det = cfg.bone_carry.normalise(x)
     if cfg.carry is None:
-        return x, jnp.zeros((), x.dtype)
+        return x, log_det
     mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, x)
-    return (x - mu) * jnp.exp(-log_sigma), -jnp.sum(log_sigma, axis=-1)
+    return (x - mu) * jnp.exp(-log_sigma), log_det - jnp.sum(log_sigma, axis=-1)
 
 
 def carry_generate(cfg: MoGlowConfig, y: Array, cond: Array) -> Array:
-    """``mu + sigma * y``: the pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`)."""
-    if cfg.carry is None:
-        return y
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
-    return mu + jnp.exp(log_sigma) * y
+    """The pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`): the foot carry's
+    ``mu + sigma * y``, then the bone carry's generative map."""
+    if cfg.carry is not None:
+        mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
+        y = mu + jnp.exp(log_sigma) * y
+    return y if cfg.bone_carry is None else cfg.bone_carry.generate(y)
 
 
 # ---------------------------------------------------------------------------------------- likelihood

@@ -9,6 +9,7 @@ import jax
 
 from ..flows import distributions, sequence_conditioners, transformers
 from . import windows
+from .bone_carry import BoneCarry
 from .foot_carry import FootCarry
 
 Array = jax.Array
@@ -53,10 +54,15 @@ class MoGlowConfig:
     #: (:mod:`moglow_jax.models.foot_carry`); None: no carry. Fitted to the training data by training
     #: (``foot_carry=true``) and saved with the run.
     carry: FootCarry | None = None
+    #: The elbows', hands' and knees' distances from their parents drawn toward the bones' lengths
+    #: (:mod:`moglow_jax.models.bone_carry`); None: none. Fitted by training (``bone_carry=true``), saved with the run.
+    bone_carry: BoneCarry | None = None
 
     def __post_init__(self):
         if isinstance(self.carry, dict):  # from config.json
             object.__setattr__(self, "carry", FootCarry(**self.carry))
+        if isinstance(self.bone_carry, dict):
+            object.__setattr__(self, "bone_carry", BoneCarry(**self.bone_carry))
         if self.carry is not None and self.tau < 1:
             raise ValueError("MoGlowConfig: a foot carry reads the previous pose, so it needs tau >= 1")
         for name in ("pose_dim", "control_dim", "flow_steps", "hidden", "num_layers"):

@@ -93,6 +93,11 @@ class TrainConfig:
     #: Whose contact weights each carried joint (models.foot_carry.JOINT_READS): its own ("own"; runs saved before the
     #: setting) or its foot's, the larger of its heel's and toe's ("foot": the foot drawn as one piece).
     foot_carry_joint: str = "own"
+    #: MoGlow only: the elbows', hands' and knees' distances from their parents drawn toward the bones' lengths by
+    #: a fixed radial map after the flow (models.bone_carry; its lengths fitted to the training data and saved with
+    #: the run), scaling each joint's log-distance from its bone's length by ``bone_carry_ratio``.
+    bone_carry: bool = False
+    bone_carry_ratio: float = 0.1
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -299,6 +304,10 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
         cfg = replace(cfg, model=replace(cfg.model, global_dim=len(STYLES)))
     check_carry_settings(cfg.foot_carry_swing, cfg.foot_carry_weight, cfg.foot_carry_planted_factor,
                         cfg.foot_carry_contact, cfg.foot_carry_joint)
+    if not 0 < cfg.bone_carry_ratio <= 1:
+        raise ValueError(f"bone_carry_ratio must be in (0, 1], got {cfg.bone_carry_ratio}")
+    if cfg.bone_carry and kind != "moglow":
+        raise ValueError(f"bone_carry=true is a MoGlow setting; model_type {kind!r} has no carry")
     if not registry.spec(cfg.model_type).masks_frames:  # the presets' padded windows are MoGlow's
         for key in ("min_window_frames", "clip_end_frames"):
             if key not in dict(pairs):

@@ -9,8 +9,10 @@ import numpy as np
 
 from ..data import dataset as D
 from ..data import sampler as S
+from ..data.rig import capture_rig
 from ..data.starts import style_starts, walking_start
 from ..models import registry
+from ..models.bone_carry import BoneCarry
 from ..models.foot_carry import FootCarry
 from ..runs.config import TrainConfig
 
@@ -44,7 +46,8 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
         dropped = f" ({int(normaliser.constant.sum())} constant features dropped)" if normaliser.drop_constant else ""
         raise ValueError(f"the data have {normaliser.feature_dim} pose features per frame{dropped} but the model's "
                          f"pose_dim is {cfg.model.pose_dim}: --set pose_dim={normaliser.feature_dim}")
-    cfg = with_carry(cfg, train, normaliser)
+    parents = capture_rig(train_files[0]).pose_parents() if cfg.bone_carry else None
+    cfg = with_carry(cfg, train, normaliser, parents)
     multiple = spec.frame_multiple(cfg.model)
     if cfg.window_frames % multiple:
         raise ValueError(f"window_frames={cfg.window_frames} must be a multiple of {multiple} for {cfg.model_type}")
@@ -59,9 +62,16 @@ def prepare_data(cfg: TrainConfig, data_dir=None, normaliser: D.Normaliser | Non
     return sampler, val_windows, normaliser, start, cfg
 
 
-def with_carry(cfg: TrainConfig, train: list, normaliser: D.Normaliser) -> TrainConfig:
+def with_carry(cfg: TrainConfig, train: list, normaliser: D.Normaliser, parents=None) -> TrainConfig:
     """``cfg`` with a foot carry (:class:`FootCarry`) fitted to the training clips when ``foot_carry`` is set and the
-    model has none; a setting that cannot have one is an error naming why."""
+    model has none, and a bone carry (:class:`BoneCarry`, on the skeleton's ``parents``) when ``bone_carry`` is; a
+    setting that cannot have one is an error naming why."""
+    if cfg.bone_carry and getattr(cfg.model, "bone_carry", None) is None:
+        if parents is None:
+            raise ValueError("bone_carry: the skeleton's parents are needed to fit the bone carry")
+        bone = BoneCarry.fit([c.features for c in train], normaliser, train[0].features.skeleton.pose_joints, parents,
+                             cfg.bone_carry_ratio)
+        cfg = replace(cfg, model=replace(cfg.model, bone_carry=bone))
     if not cfg.foot_carry or getattr(cfg.model, "carry", None) is not None:
         return cfg
     if cfg.model_type != "moglow":

@@ -41,6 +41,8 @@ def _open_run(cfg: TrainConfig, run: Run, data_dir, resume: bool):
         saved = run.config()
         if cfg.foot_carry and getattr(saved.model, "carry", None) is not None:
             cfg = replace(cfg, model=replace(cfg.model, carry=saved.model.carry))
+        if cfg.bone_carry and getattr(saved.model, "bone_carry", None) is not None:
+            cfg = replace(cfg, model=replace(cfg.model, bone_carry=saved.model.bone_carry))
         if replace(saved, **{k: getattr(cfg, k) for k in RESUMABLE_KEYS}).to_dict() != cfg.to_dict():
             raise TrainingError(f"--resume: the configuration differs from {run.path / 'config.json'} in more than "
                                 f"{', '.join(RESUMABLE_KEYS)}; resume with the saved one")

@@ -1,0 +1,74 @@
+"""The bone carry: a bijection with the log-determinant autodiff finds, that draws carried joints toward their bones'
+lengths, inside MoGlow's exact likelihood."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moglow_jax.models.bone_carry import BoneCarry
+
+# A chain root -> a -> b (b's parent carried too) and a joint c off the root; 4 joints x 3 features + 2 others.
+PARENTS = [-1, 0, 1, 0]
+LENGTHS = (0.3, 0.25)
+
+
+def _carry(ratio=0.1, dim=14):
+    rng = np.random.default_rng(0)
+    mean, std = rng.normal(size=(4, 3)) * 0.1, rng.uniform(0.05, 0.3, size=(4, 3))
+    idx = np.arange(12).reshape(4, 3)
+    return BoneCarry(index=(idx[1], idx[2]), parent_index=(idx[0], idx[1]), mean=(mean[1], mean[2]), std=(std[1], std[2]),
+                     parent_mean=(mean[0], mean[1]), parent_std=(std[0], std[1]), length=LENGTHS, ratio=ratio), mean, std
+
+
+def _pose(carry_stats, lengths_scale, rng):
+    """Normalised features of a pose whose carried bones are ``lengths_scale`` times their lengths."""
+    mean, std = carry_stats
+    p = np.zeros((4, 3))
+    p[0] = rng.normal(size=3) * 0.05
+    for j, parent in ((1, 0), (2, 1)):
+        u = rng.normal(size=3)
+        p[j] = p[parent] + LENGTHS[j - 1] * lengths_scale[j - 1] * u / np.linalg.norm(u)
+    p[3] = rng.normal(size=3)
+    return np.concatenate([((p - mean) / std).ravel(), rng.normal(size=2)])
+
+
+@pytest.mark.parametrize("ratio", [0.1, 0.5, 1.0])
+def test_bone_carry_is_a_bijection_with_the_autodiff_log_determinant(ratio, x64):
+    carry, mean, std = _carry(ratio)
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(_pose((mean, std), (1.03, 0.9), rng))
+    f, log_det = carry.normalise(x)
+    np.testing.assert_allclose(carry.generate(f), x, atol=1e-12)
+    jac = jax.jacfwd(lambda v: carry.normalise(v)[0])(x)
+    np.testing.assert_allclose(float(log_det), np.linalg.slogdet(np.asarray(jac))[1], rtol=1e-10, atol=1e-10)
+    # Batched: the same per frame.
+    batch = jnp.stack([x, jnp.asarray(_pose((mean, std), (0.95, 1.1), rng))])
+    fb, ldb = carry.normalise(batch)
+    np.testing.assert_allclose(fb[0], f, atol=1e-12)
+    np.testing.assert_allclose(ldb[0], log_det, atol=1e-12)
+
+
+def test_a_carried_bone_is_drawn_to_its_length_by_the_ratio_in_log_length(x64):
+    carry, mean, std = _carry(0.1)
+    rng = np.random.default_rng(2)
+    y = jnp.asarray(_pose((mean, std), (1.2, 0.8), rng))  # the flow's side: bones 20% long and 20% short
+    x = np.asarray(carry.generate(y))
+    pos = (x[:12].reshape(4, 3) * std) + mean
+    flow = (np.asarray(y)[:12].reshape(4, 3) * std) + mean
+    np.testing.assert_allclose(np.linalg.norm(pos[1] - pos[0]), 0.3 * 1.2**0.1, rtol=1e-12)
+    # A child is placed from its posed parent: its flow-side distance is measured from there.
+    rho = np.linalg.norm(flow[2] - pos[1])
+    np.testing.assert_allclose(np.linalg.norm(pos[2] - pos[1]), 0.25 * (rho / 0.25) ** 0.1, rtol=1e-12)
+    d_in, d_out = flow[1] - flow[0], pos[1] - pos[0]
+    np.testing.assert_allclose(d_out / np.linalg.norm(d_out), d_in / np.linalg.norm(d_in), atol=1e-12)  # direction kept
+    np.testing.assert_allclose(x[12:], np.asarray(y)[12:])  # other features pass
+    np.testing.assert_allclose(pos[3], flow[3])
+
+
+def test_bone_carry_settings_are_checked():
+    carry, *_ = _carry()
+    with pytest.raises(ValueError, match="bone_carry_ratio"):
+        BoneCarry(**{**carry.__dict__, "ratio": 0.0})
+    with pytest.raises(ValueError, match="3 features"):
+        BoneCarry(**{**carry.__dict__, "index": ((0, 1),)})
