@@ -72,3 +72,29 @@ def test_bone_carry_settings_are_checked():
         BoneCarry(**{**carry.__dict__, "ratio": 0.0})
     with pytest.raises(ValueError, match="3 features"):
         BoneCarry(**{**carry.__dict__, "index": ((0, 1),)})
+
+
+def test_moglow_with_both_carries_inverts_its_samples_on_real_motion(data_dir, feature_cache, x64, monkeypatch):
+    from moglow_jax.data import dataset as D
+    from moglow_jax.data.rig import capture_rig
+    from moglow_jax.models import moglow as mg
+    from moglow_jax.models.foot_carry import FootCarry
+
+    monkeypatch.setenv("MOGLOW_CACHE", str(feature_cache))
+    path = data_dir / "ds2" / "dataset-2_walk_normal_001.bvh.gz"
+    clips = D.load_clips([path])
+    normaliser = D.Normaliser.fit(clips)
+    joints = clips[0].features.skeleton.pose_joints
+    bone = BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents())
+    foot = FootCarry.fit([c.features for c in clips], normaliser, joints)
+    cfg = mg.preset("tiny", pose_dim=normaliser.feature_dim, carry=foot, bone_carry=bone, flow_steps=2, hidden=8)
+    x = jnp.asarray(normaliser.poses(clips[0].features.pose_vectors())[None, :40], jnp.float64)
+    u = jnp.asarray(normaliser.controls(clips[0].features.controls)[None, :40], jnp.float64)
+    params = mg.init(cfg, jax.random.PRNGKey(0), x, u, dtype=jnp.float64)
+    z = mg.encode(cfg, params, x, u)
+    again = mg.sample_from_latents(cfg, params, z, u, x[:, : cfg.tau])
+    np.testing.assert_allclose(np.asarray(again)[:, -z.shape[1]:], np.asarray(x)[:, cfg.tau:], atol=1e-8)
+    assert np.isfinite(float(mg.nll(cfg, params, x, u)))
+    with pytest.raises(ValueError, match="foot-carried"):
+        BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents(),
+                      joints=("Toes_L",))

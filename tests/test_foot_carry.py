@@ -195,15 +195,17 @@ QUICK = ["steps=4", "batch_size=8", "window_frames=10", "max_clips=8", "hidden=8
 def test_a_run_with_the_carry_trains_resumes_and_samples(data_dir, feature_cache, tmp_path):
     os.environ["MOGLOW_CACHE"] = str(feature_cache)
     try:
-        cfg = build_config("tiny", [*QUICK, "foot_carry=true"])
+        cfg = build_config("tiny", [*QUICK, "foot_carry=true", "bone_carry=true"])  # with the bone carry too
         run = tmp_path / "run"
         part = trainer.train(cfg, run, data_dir, progress=False, stop_after=2)
         assert part["status"] == "interrupted"
         saved = Run(run).config()
         assert saved.model.carry is not None and saved.foot_carry
         assert saved.model.carry.contact_index == (63, 64, 65, 66)
+        assert saved.model.bone_carry is not None and len(saved.model.bone_carry.length) == 6
         rest = trainer.train(cfg, run, data_dir, progress=False, resume=True)
         assert rest["status"] == "finished" and rest["step"] == 4
+        assert Run(run).config().model.bone_carry == saved.model.bone_carry  # kept on resume
         out = tmp_path / "sample"
         assert cli.main(["sample", "--run", str(run), "--out", str(out), "--path", "straight", "--frames", "30",
                          "--render-frames", "0", "--samples", "1"]) == 0
