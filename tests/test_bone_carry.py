@@ -95,6 +95,13 @@ def test_moglow_with_both_carries_inverts_its_samples_on_real_motion(data_dir, f
     again = mg.sample_from_latents(cfg, params, z, u, x[:, : cfg.tau])
     np.testing.assert_allclose(np.asarray(again)[:, -z.shape[1]:], np.asarray(x)[:, cfg.tau:], atol=1e-8)
     assert np.isfinite(float(mg.nll(cfg, params, x, u)))
-    with pytest.raises(ValueError, match="foot-carried"):
+    with pytest.raises(ValueError, match="not in the pose: \\['Toe_L'\\]"):
         BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents(),
-                      joints=("Toes_L",))
+                      joints=("Toe_L",))
+    # The heels and toes carried too (after the bone carry, the foot carry): still the model's inverse.
+    feet = BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents(),
+                         joints=("LowerLeg_L", "Foot_L", "Toes_L", "Hand_R"))
+    cfg = mg.preset("tiny", pose_dim=normaliser.feature_dim, carry=foot, bone_carry=feet, flow_steps=2, hidden=8)
+    params = mg.init(cfg, jax.random.PRNGKey(1), x, u, dtype=jnp.float64)
+    again = mg.sample_from_latents(cfg, params, mg.encode(cfg, params, x, u), u, x[:, : cfg.tau])
+    np.testing.assert_allclose(np.asarray(again)[:, -z.shape[1]:], np.asarray(x)[:, cfg.tau:], atol=1e-8)

@@ -20,8 +20,13 @@ carried too). Normalising direction, from the pose ``x``: ``rho' = |x_j - x_p|``
     log|det| = -log r + 3 (log rho - log rho')
 
 (the features' normalisation scales each coordinate of ``f_j`` and ``x_j`` alike, which leaves the determinant as
-it is). The likelihood stays exact. Joints the foot carry holds (the heels and toes) are not carried here: the
-foot carry draws them toward where they stood, which a second map would undo.
+it is). The likelihood stays exact.
+
+With the foot carry, the bone carry comes first in the generative direction (flow, bone carry, foot carry): a
+swinging heel or toe (the foot carry's identity) is placed on its bone, a planted one is then drawn toward where it
+stood; a joint the foot carry does not hold is not changed by it, so for those the order does not matter. By
+default the elbows, the hands and the knees are carried (:data:`DEFAULT_JOINTS`); ``bone_carry_joints`` may add the
+heels (``Foot_S``) and toes (``Toes_S``).
 """
 
 from __future__ import annotations
@@ -30,8 +35,6 @@ from dataclasses import dataclass, fields
 
 import jax.numpy as jnp
 import numpy as np
-
-from .foot_carry import CARRIED_JOINTS as FOOT_CARRIED
 
 #: The joints the bone carry holds by default: the elbows, the hands and the knees (the bones that stretch most
 #: in samples and that the foot carry does not hold).
@@ -78,10 +81,9 @@ class BoneCarry:
         each bone's length is its median over ``features`` (the training clips' local poses)."""
         names = list(pose_joints)
         missing = [j for j in joints if j not in names]
-        held = [j for j in joints if j in FOOT_CARRIED]
-        if missing or held:
-            raise ValueError(f"bone_carry: the joints {list(joints)} must be pose joints and not foot-carried ones; "
-                             f"missing {missing or 'none'}, foot-carried {held or 'none'}")
+        if missing or not joints or len(set(joints)) != len(joints):
+            raise ValueError(f"bone_carry_joints: {list(joints)} must be distinct pose joints; not in the pose: "
+                             f"{missing or 'none'} (the pose joints: {', '.join(names)})")
         order = sorted(names.index(j) for j in joints)  # the capture's order: parents before children
         if any(parents[j] < 0 for j in order):
             raise ValueError("bone_carry: the root joint has no bone to carry")

@@ -156,25 +156,28 @@ def count_parameters(params) -> int:
 
 
 def carry_normalise(cfg: MoGlowConfig, x: Array, cond: Array) -> tuple[Array, Array]:
-    """What the flow models of the pose ``x``, and the carries' log-determinant per frame: the bone carry's
-    normalising map (:mod:`.bone_carry`), then the foot carry's ``(x - mu) / sigma`` (:mod:`.foot_carry`, adding
-    ``-sum(log sigma)``); ``(x, 0)`` for a model without either."""
+    """What the flow models of the pose ``x``, and the carries' log-determinant per frame: the foot carry's
+    ``(x - mu) / sigma`` (:mod:`.foot_carry`, adding ``-sum(log sigma)``), then the bone carry's normalising map
+    (:mod:`.bone_carry`); ``(x, 0)`` for a model without either."""
     log_det = jnp.zeros((), x.dtype)
-    if cfg.bone_carry is not None:
-        x, log_det = cfg.bone_carry.normalise(x)
-    if cfg.carry is None:
+    if cfg.carry is not None:
+        mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, x)
+        x, log_det = (x - mu) * jnp.exp(-log_sigma), -jnp.sum(log_sigma, axis=-1)
+    if cfg.bone_carry is None:
         return x, log_det
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, x)
-    return (x - mu) * jnp.exp(-log_sigma), log_det - jnp.sum(log_sigma, axis=-1)
+    x, bone_log_det = cfg.bone_carry.normalise(x)
+    return x, log_det + bone_log_det
 
 
 def carry_generate(cfg: MoGlowConfig, y: Array, cond: Array) -> Array:
-    """The pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`): the foot carry's
-    ``mu + sigma * y``, then the bone carry's generative map."""
-    if cfg.carry is not None:
-        mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
-        y = mu + jnp.exp(log_sigma) * y
-    return y if cfg.bone_carry is None else cfg.bone_carry.generate(y)
+    """The pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`): the bone carry's generative
+    map, then the foot carry's ``mu + sigma * y``."""
+    if cfg.bone_carry is not None:
+        y = cfg.bone_carry.generate(y)
+    if cfg.carry is None:
+        return y
+    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
+    return mu + jnp.exp(log_sigma) * y
 
 
 # ---------------------------------------------------------------------------------------- likelihood

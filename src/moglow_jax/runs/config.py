@@ -98,6 +98,8 @@ class TrainConfig:
     #: the run), scaling each joint's log-distance from its bone's length by ``bone_carry_ratio``.
     bone_carry: bool = False
     bone_carry_ratio: float = 0.1
+    #: The joints the bone carry holds, comma-separated (models.bone_carry.DEFAULT_JOINTS: elbows, hands, knees).
+    bone_carry_joints: str = "LowerArm_L,Hand_L,LowerArm_R,Hand_R,LowerLeg_L,LowerLeg_R"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
