@@ -17,7 +17,7 @@ pytest.importorskip("websockets.asyncio.client")
 
 def test_eight_clients_each_get_the_runs_frame_rate():
     model = LiveModel.load("pretrained:cpu")
-    assert model.fps == 20.0
+    assert model.fps == pytest.approx(20.0)
     with BackgroundServer(create_app(model, settings=ServerSettings(max_viewers=8))) as url:
         result = run_clients(url, clients=8, seconds=5.0, warmup_s=1.5)
     assert not result["errors"], result["errors"]

@@ -31,10 +31,12 @@ heels (``Foot_S``) and toes (``Toes_S``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
+
+from .foot_carry import freeze_fields
 
 #: The joints the bone carry holds by default: the elbows, the hands and the knees (the bones that stretch most
 #: in samples and that the foot carry does not hold).
@@ -57,13 +59,7 @@ class BoneCarry:
     ratio: float = 0.1
 
     def __post_init__(self):
-        for f in fields(self):  # from JSON lists become tuples, so the configuration stays hashable
-            if f.name == "ratio":
-                continue
-            cast = int if f.name.endswith("index") else float
-            value = np.asarray(getattr(self, f.name), dtype=np.float64)
-            tup = tuple(tuple(cast(v) for v in row) for row in value) if value.ndim == 2 else tuple(cast(v) for v in value)
-            object.__setattr__(self, f.name, tup)
+        freeze_fields(self, skip=("ratio",))
         n = len(self.length)
         per_joint = ("index", "parent_index", "mean", "std", "parent_mean", "parent_std")
         if n == 0 or any(np.shape(getattr(self, k)) != (n, 3) for k in per_joint):

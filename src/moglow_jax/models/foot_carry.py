@@ -93,6 +93,18 @@ def carried_position(xp, p, control):
     return xp.stack([c * qx - s * qz, p[..., 1], s * qx + c * qz], axis=-1)
 
 
+def freeze_fields(obj, skip=()) -> None:
+    """Every field of the frozen dataclass ``obj`` but ``skip`` as a tuple (of tuples, for a table): from JSON lists,
+    so the configuration stays hashable; fields named ``*index`` hold ints, the others floats."""
+    for f in fields(obj):
+        if f.name in skip:
+            continue
+        cast = int if f.name.endswith("index") else float
+        value = np.asarray(getattr(obj, f.name), dtype=np.float64)
+        tup = tuple(tuple(cast(v) for v in row) for row in value) if value.ndim == 2 else tuple(cast(v) for v in value)
+        object.__setattr__(obj, f.name, tup)
+
+
 @dataclass(frozen=True)
 class FootCarry:
     """Where the carried joints' features are in the model's pose vector, their normalisation and spreads.
@@ -124,14 +136,7 @@ class FootCarry:
         _check_choice("foot_carry_weight", self.weight, WEIGHTS)
         _check_choice("foot_carry_contact", self.contact, CONTACT_READS)
         _check_choice("foot_carry_joint", self.joint, JOINT_READS)
-        # From JSON lists become tuples, so the configuration stays hashable.
-        for f in fields(self):
-            if f.name in ("weight", "contact", "joint"):
-                continue
-            cast = int if f.name.endswith("index") else float
-            value = np.asarray(getattr(self, f.name), dtype=np.float64)
-            tup = tuple(tuple(cast(v) for v in row) for row in value) if value.ndim == 2 else tuple(cast(v) for v in value)
-            object.__setattr__(self, f.name, tup)
+        freeze_fields(self, skip=("weight", "contact", "joint"))
         n = len(self.index)
         per_joint = ("index", "mean", "std", "planted_scale", "swing_scale")
         if n == 0 or any(np.shape(getattr(self, k)) != (n, 3) for k in per_joint) or any(
