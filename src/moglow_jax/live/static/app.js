@@ -164,12 +164,16 @@ function extendStroke(e) {
   const p = groundPoint(e), last = stroke[stroke.length - 1];
   if (p && Math.hypot(p[0] - last[0], p[1] - last[1]) > 0.15 && stroke.length < 2000) { stroke.push(p); drawnLine.setPoints(stroke); }
 }
+let awaitingPath = false;  // a path was sent and the server has not begun it yet
 function endStroke() {
-  if (stroke.length >= 2) send({ type: 'path', points: stroke, speed: parseFloat($('speed').value) });
+  if (stroke.length >= 2) { send({ type: 'path', points: stroke, speed: parseFloat($('speed').value) }); awaitingPath = true; }
   stroke = null; setDrawing(false);
 }
 function setDrawing(on) { drawing = on; $('draw').classList.toggle('on', on); }
-page.drawPath = (points, speed) => { drawnLine.setPoints(points); send({ type: 'path', points, speed: speed || parseFloat($('speed').value) }); };
+page.drawPath = (points, speed) => {  // the same from the console: page.drawPath([[2, 3], [4, 0]])
+  drawnLine.setPoints(points); awaitingPath = true;
+  send({ type: 'path', points, speed: speed || parseFloat($('speed').value) });
+};
 
 const keys = new Set();
 function steerFromKeys() {
@@ -241,7 +245,8 @@ function onMessage(msg) {
     page.root = msg.root; page.frames += 1; page.following = msg.following;
     for (const [x, z] of msg.prints) addPrint(x, z, msg.root[2]);
     if (msg.ahead) aheadLine.setPoints(msg.ahead);
-    if (!msg.following && !stroke && drawnLine.geometry.drawRange.count && !drawing) drawnLine.setPoints([]);
+    if (msg.following) awaitingPath = false;
+    if (!msg.following && !awaitingPath && !stroke && !drawing && drawnLine.geometry.drawRange.count) drawnLine.setPoints([]);
     const now = performance.now();
     received.push(now);
     while (received.length && now - received[0] > 2000) received.shift();
