@@ -26,7 +26,8 @@ With the foot carry, the bone carry comes first in the generative direction (flo
 swinging heel or toe (the foot carry's identity) is placed on its bone, a planted one is then drawn toward where it
 stood; a joint the foot carry does not hold is not changed by it, so for those the order does not matter. By
 default the elbows, the hands and the knees are carried (:data:`DEFAULT_JOINTS`); ``bone_carry_joints`` may add the
-heels (``Foot_S``) and toes (``Toes_S``).
+heels (``Foot_S``) and toes (``Toes_S``), which with the foot carry trains badly
+(``experiments/naturalness/README.md``, the study).
 """
 
 from __future__ import annotations
