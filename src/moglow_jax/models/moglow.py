@@ -14,7 +14,9 @@ then a zero-initialised linear layer giving shift (even outputs) and raw scale (
 assembles windows, initialisation, the likelihood and the samplers around that flow; every function takes
 ``flow=`` to run another one (your own coupling or conditioner: ``flow(cfg, coupling=...)``). With
 ``cfg.carry`` set, a fixed conditional affine map follows the flow (:mod:`.foot_carry`: a foot joint that was
-in contact is drawn toward where it stood in the world); its log-determinant is part of the likelihood.
+in contact is drawn toward where it stood in the world), and with ``cfg.bone_carry`` a fixed radial map
+(:mod:`.bone_carry`: carried joints drawn toward their bones' lengths); both in :mod:`.carries`, their
+log-determinants part of the likelihood.
 
 Windows: ``poses`` and ``controls`` of ``N`` frames predict frames ``tau .. N - 1 - lambda``
 (``T = N - tau - lambda`` frames); recurrent states start at zero at the first predicted frame.
@@ -44,6 +46,7 @@ from ..flows import sequence, sequence_conditioners
 from ..flows.coupling import AffineCoupling, Coupling
 from ..flows.glow import STEP_NAMES, glow
 from . import windows
+from .carries import carry_generate, carry_normalise
 from .moglow_config import PRESETS, MoGlowConfig, StreamState, preset
 from .windows import conditioning, dropout_mask
 
@@ -153,31 +156,6 @@ def count_parameters(params) -> int:
         else:
             total += int(np.prod(leaf.shape))
     return total
-
-
-def carry_normalise(cfg: MoGlowConfig, x: Array, cond: Array) -> tuple[Array, Array]:
-    """What the flow models of the pose ``x``, and the carries' log-determinant per frame: the foot carry's
-    ``(x - mu) / sigma`` (:mod:`.foot_carry`, adding ``-sum(log sigma)``), then the bone carry's normalising map
-    (:mod:`.bone_carry`); ``(x, 0)`` for a model without either."""
-    log_det = jnp.zeros((), x.dtype)
-    if cfg.carry is not None:
-        mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, x)
-        x, log_det = (x - mu) * jnp.exp(-log_sigma), -jnp.sum(log_sigma, axis=-1)
-    if cfg.bone_carry is None:
-        return x, log_det
-    x, bone_log_det = cfg.bone_carry.normalise(x)
-    return x, log_det + bone_log_det
-
-
-def carry_generate(cfg: MoGlowConfig, y: Array, cond: Array) -> Array:
-    """The pose from the flow's output ``y`` (the inverse of :func:`carry_normalise`): the bone carry's generative
-    map, then the foot carry's ``mu + sigma * y``."""
-    if cfg.bone_carry is not None:
-        y = cfg.bone_carry.generate(y)
-    if cfg.carry is None:
-        return y
-    mu, log_sigma = cfg.carry.affine(cond, cfg.pose_dim, cfg.tau, cfg.control_dim, y)
-    return mu + jnp.exp(log_sigma) * y
 
 
 # ---------------------------------------------------------------------------------------- likelihood
