@@ -206,18 +206,22 @@ def controls_from_root(root: np.ndarray) -> np.ndarray:
     return out
 
 
+def advance_root(root: np.ndarray, control) -> np.ndarray:
+    """The root ``(3,)`` (x, z, heading) one frame on by ``control`` (lateral, forward, dtheta), the inverse of
+    :func:`controls_from_root` for one frame."""
+    theta = root[2]
+    c, s = np.cos(theta), np.sin(theta)
+    dx, dz = control[0], control[1]
+    return np.array([root[0] + c * dx + s * dz, root[1] - s * dx + c * dz, theta + control[2]])
+
+
 def integrate_controls(controls: np.ndarray, start: np.ndarray) -> np.ndarray:
     """The root trajectory ``(F, 3)`` from controls and ``start = root[0]`` (``c_0`` is not used)."""
     f = controls.shape[0]
     root = np.zeros((f, 3))
     root[0] = start
     for t in range(1, f):
-        theta = root[t - 1, 2]
-        c, s = np.cos(theta), np.sin(theta)
-        dx, dz = controls[t, 0], controls[t, 1]
-        root[t, 0] = root[t - 1, 0] + c * dx + s * dz
-        root[t, 1] = root[t - 1, 1] - s * dx + c * dz
-        root[t, 2] = theta + controls[t, 2]
+        root[t] = advance_root(root[t - 1], controls[t])
     return root
 
 

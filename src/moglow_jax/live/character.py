@@ -20,7 +20,7 @@ import numpy as np
 
 from ..data import bones
 from ..data.dataset import STYLES
-from ..data.features import CONTACT_JOINTS, place_poses
+from ..data.features import CONTACT_JOINTS, advance_root, place_poses
 from ..evaluation import metrics
 from ..models import moglow
 from ..runs.run_dir import Run
@@ -169,7 +169,7 @@ class Character:
         pose = np.asarray(pose[0], np.float64)  # waits for the step
         step_ms = 1e3 * (time.perf_counter() - t0)
         local, contacts = m.normaliser.joints_and_contacts(pose)
-        self._move_root(own)
+        self.root = advance_root(self.root, own)
         rigid = bones.make_rigid(local[None], m.parents, m.lengths, self.legs)
         world = place_poses(rigid, self.root[None])[0]
         locked, started = self.lock(world, contacts)
@@ -184,11 +184,6 @@ class Character:
                   for k in started if CONTACT_JOINTS[k].startswith("Toes")]
         return {"frame": self.frame, "positions": locked, "root": self.root.copy(), "planted": self.lock.on.copy(),
                 "prints": prints, "step_ms": step_ms}
-
-    def _move_root(self, c) -> None:
-        theta = self.root[2]
-        self.root = self.root + np.array([np.cos(theta) * c[0] + np.sin(theta) * c[1],
-                                          -np.sin(theta) * c[0] + np.cos(theta) * c[1], c[2]])
 
     def stats(self) -> dict:
         """The numbers on the page: the step time's median and 99th percentile (ms), and, over the last

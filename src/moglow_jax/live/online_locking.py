@@ -100,8 +100,7 @@ class OnlineFootLock:
         for k in range(len(flags)):
             if not self.on[k] and self._streak[k] >= s.min_contact_frames:
                 self.on[k] = True
-                self._pin[k] = self._held[k] = ground[k] + self._correction[k]
-                self._correction[k] = self._held[k] - ground[k]
+                self._pin[k] = self._held[k] = ground[k] + self._correction[k]  # the correction carries on
                 started.append(k)
                 continue
             if self.on[k] and -self._streak[k] >= s.release_frames:
@@ -113,12 +112,12 @@ class OnlineFootLock:
                 self._correction[k] = self._held[k] - ground[k]
             else:
                 self._since[k] += 1
-                fade = max(0.0, 1.0 - self._since[k] / max(s.blend_frames, 1))
-                self._correction[k] = fade * self._edge[k]
+                self._correction[k] = self._weight(k) * self._edge[k]
         self._previous = ground
         return self._move_feet(world), started
 
-    def toe_weight(self, k: int) -> float:
+    def _weight(self, k: int) -> float:
+        """1 in contact, fading linearly to 0 over ``blend_frames`` after it."""
         if self.on[k]:
             return 1.0
         return max(0.0, 1.0 - self._since[k] / max(self.settings.blend_frames, 1))
@@ -127,7 +126,7 @@ class OnlineFootLock:
         out = world.copy()
         for side, ((hip, knee, ankle, _toe), moved) in enumerate(zip(self.legs, self.moved)):
             heel_k, toe_k = 2 * side, 2 * side + 1
-            d = self._correction[toe_k] + (1.0 - self.toe_weight(toe_k)) * self._correction[heel_k]
+            d = self._correction[toe_k] + (1.0 - self._weight(toe_k)) * self._correction[heel_k]
             if not np.any(d):
                 continue
             thigh = np.linalg.norm(world[knee] - world[hip])

@@ -27,7 +27,7 @@ from collections import deque
 
 import numpy as np
 
-from ..data.features import controls_from_root
+from ..data.features import advance_root, controls_from_root
 from ..synthesis.paths import path_to_root, smooth_root
 
 #: Seconds over which a drawn path's speed ramps from the current speed to the requested one.
@@ -132,9 +132,7 @@ class Steering:
         return np.asarray(c, np.float64)
 
     def _advance_root(self, c) -> None:
-        theta = self.root[2]
-        self.root = self.root + np.array([np.cos(theta) * c[0] + np.sin(theta) * c[1],
-                                          -np.sin(theta) * c[0] + np.cos(theta) * c[1], c[2]])
+        self.root = advance_root(self.root, c)
         self._roots.append(self.root.copy())
 
     def _end_path(self, stop: bool = False) -> None:
@@ -168,9 +166,7 @@ class Steering:
             rest = np.tile([0.0, v / self.fps, w / self.fps], (int(seconds * self.fps), 1))
         root, out = self.root.copy(), [self.root[:2].copy()]
         for i, c in enumerate(rest):
-            theta = root[2]
-            root = root + np.array([np.cos(theta) * c[0] + np.sin(theta) * c[1],
-                                    -np.sin(theta) * c[0] + np.cos(theta) * c[1], c[2]])
+            root = advance_root(root, c)
             if i % every == every - 1:
                 out.append(root[:2].copy())
         return np.array(out)
