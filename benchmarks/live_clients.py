@@ -3,7 +3,7 @@
     python benchmarks/live_clients.py --run pretrained:cpu --clients 1 2 4 8 16 32 --seconds 10 \
         --out benchmarks/results/live_clients_cpu.json
 
-One server (``moglow-jax serve``'s app, on loopback) and, per row, that many WebSocket clients in this process
+One server (``moglow-jax serve``'s app, on loopback) and, per row, that many WebSocket clients in one child process
 (:mod:`moglow_jax.live.load`: each walks, turning every two seconds); over ``--seconds`` after a 2 s warm-up:
 each client's frames per second received (the run's rate is the most it can be), the largest gap between two
 frames, and the model step's median and 99th percentile as the server timed them. The clients share the machine's
@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     rows = []
     with BackgroundServer(create_app(model, settings=ServerSettings(max_viewers=max(args.clients)))) as url:
         for n in args.clients:
-            r = run_clients(url, n, args.seconds)
+            r = run_clients(url, n, args.seconds, own_process=True)
             row = {"clients": n, "fps_min": min(r["fps"]), "fps_mean": float(np.mean(r["fps"])),
                    "max_gap_ms": max(r["max_gap_ms"]), "step_ms_median": r["step_ms_median"],
                    "step_ms_p99": r["step_ms_p99"], "errors": len(r["errors"])}

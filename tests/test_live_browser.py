@@ -40,9 +40,11 @@ def driver(tmp_path_factory):
     d.quit()
 
 
-def _hold(driver, keys, seconds: float) -> None:
+def _hold(driver, keys, seconds: float) -> float:
+    """Hold ``keys`` for ``seconds``; returns how long they were down at most (a busy machine delays the release)."""
     from selenium.webdriver.common.action_chains import ActionChains
 
+    began = time.monotonic()
     chain = ActionChains(driver)
     for k in keys:
         chain.key_down(k)
@@ -52,6 +54,7 @@ def _hold(driver, keys, seconds: float) -> None:
     for k in keys:
         chain.key_up(k)
     chain.perform()
+    return time.monotonic() - began
 
 
 def _blank(png: Path) -> bool:
@@ -73,7 +76,7 @@ def test_a_person_steers_the_character_and_records_it(driver, tiny_run, tmp_path
         start = np.array(browser.page_state(driver)["root"])
         _hold(driver, [Keys.ARROW_UP], 3.0)
         forward = np.array(browser.page_state(driver)["root"])
-        _hold(driver, [Keys.ARROW_UP, Keys.ARROW_LEFT], 2.5)
+        held = _hold(driver, [Keys.ARROW_UP, Keys.ARROW_LEFT], 2.5)
         turned = np.array(browser.page_state(driver)["root"])
         time.sleep(0.5)
         state = browser.page_state(driver)
@@ -81,8 +84,9 @@ def test_a_person_steers_the_character_and_records_it(driver, tiny_run, tmp_path
         heading = np.array([np.sin(start[2]), np.cos(start[2])])
         assert 2.0 < float((forward[:2] - start[:2]) @ heading) < 6.0, (start, forward)  # key latency adds a little
         assert abs(forward[2] - start[2]) < 0.05
-        # Left: the heading rose (0.8 rad/s for 2.5 s, less the smoothing's ramp) and the walk bent to +X.
-        assert 1.0 < turned[2] - forward[2] < 3.0, (forward, turned)
+        # Left: the heading rose (0.8 rad/s, the page's turn rate, for the 2.5 s or more the keys were down, less the
+        # smoothing's ramp; 0.5 rad for the frames on their way at the release) and the walk bent to +X.
+        assert 1.0 < turned[2] - forward[2] < 0.8 * held + 0.5, (forward, turned, held)
         assert turned[0] > forward[0] + 0.5
         assert state["footprints"] > 0 and state["fpsReceived"] and state["stats"]["step_ms_median"] > 0
         assert not state["errors"], state["errors"]

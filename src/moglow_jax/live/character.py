@@ -74,7 +74,9 @@ class LiveModel:
         start = run.start()
         lengths = rigid_lengths(run, parents, None if start is None else start["pose_vectors"],
                                 np.zeros((1, len(joints), 3)))
-        model = cls(run, cfg, params, normaliser, moglow.generation_plan(cfg.model, params), list(joints), list(parents),
+        # On the device once: host arrays would be copied to it again at every frame's step.
+        params, plan = jax.device_put((params, moglow.generation_plan(cfg.model, params)))
+        model = cls(run, cfg, params, normaliser, plan, list(joints), list(parents),
                     np.asarray(lengths, np.float64), _step_fn(cfg.model), str(run_spec))
         Character(model).advance()  # compiles the step before the first person connects
         return model
@@ -166,7 +168,7 @@ class Character:
         c = jnp.asarray(m.normaliser.controls(control)[None].astype(np.float32))
         t0 = time.perf_counter()
         pose, self.state, self.key = m.step(m.params, m.plan, self.state, c, self.key, self.temperature)
-        pose = np.asarray(pose[0], np.float64)  # waits for the step
+        pose = np.asarray(pose, np.float64)[0]  # waits for the step (indexing the host copy: no device op)
         step_ms = 1e3 * (time.perf_counter() - t0)
         local, contacts = m.normaliser.joints_and_contacts(pose)
         self.root = advance_root(self.root, own)

@@ -46,9 +46,19 @@ async def _clients(url: str, clients: int, seconds: float, warmup_s: float) -> l
     return await asyncio.gather(*[_client(url, seconds, warmup_s, i) for i in range(clients)])
 
 
-def run_clients(http_url: str, clients: int, seconds: float = 8.0, warmup_s: float = 2.0) -> dict:
+def run_clients(http_url: str, clients: int, seconds: float = 8.0, warmup_s: float = 2.0,
+                own_process: bool = False) -> dict:
     """``clients`` simultaneous viewers of the server at ``http_url`` (module doc): per client its frames per second
-    and largest gap; over all, the model step's median and 99th percentile (ms)."""
+    and largest gap; over all, the model step's median and 99th percentile (ms).
+
+    ``own_process``: the clients run in a child process, as browsers would, so that decoding their frames does not
+    hold the interpreter lock of a server running in this process."""
+    if own_process:
+        import multiprocessing
+
+        # "spawn": a fresh interpreter that imports this module (numpy, websockets), not a fork of one running JAX.
+        with multiprocessing.get_context("spawn").Pool(1) as pool:
+            return pool.apply(run_clients, (http_url, clients, seconds, warmup_s))
     url = http_url.replace("http://", "ws://").rstrip("/") + "/ws"
     results = asyncio.run(_clients(url, clients, seconds, warmup_s))
     steps = np.concatenate([r["steps_ms"] for r in results]) if results else np.zeros(0)

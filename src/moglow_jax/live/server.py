@@ -45,6 +45,9 @@ MAX_PENDING = 64
 #: The largest WebSocket message the protocol layer takes; anything over messages.MAX_MESSAGE_BYTES and under this
 #: gets an error on the socket, anything larger closes the connection (code 1009).
 WS_MAX_BYTES = 4 * 1024 * 1024
+#: The standard library's event loop, not uvloop, which has open reports of crashing the process (segmentation
+#: faults, MagicStack/uvloop#706); at a few dozen connections the two loops serve alike.
+LOOP = "asyncio"
 
 
 @dataclass(frozen=True)
@@ -309,7 +312,7 @@ class BackgroundServer:
     def __init__(self, app, host: str = "127.0.0.1", port: int = 0):
         import uvicorn
 
-        self.config = uvicorn.Config(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_BYTES)
+        self.config = uvicorn.Config(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_BYTES, loop=LOOP)
         self.server = uvicorn.Server(self.config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
@@ -344,4 +347,4 @@ def serve(app, host: str, port: int) -> None:
     """Run ``app`` until interrupted (the address is printed by uvicorn's caller)."""
     import uvicorn
 
-    uvicorn.run(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_BYTES)
+    uvicorn.run(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_BYTES, loop=LOOP)
