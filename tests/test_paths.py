@@ -29,6 +29,14 @@ def test_straight_walks_forward_at_the_speed():
     np.testing.assert_allclose(root[:, 2], 0.0, atol=1e-9)  # heading +Z throughout
 
 
+def test_the_circle_turns_left():
+    # Y up and heading +Z, the character's left is +X (where the capture's left joints are) and a left turn raises
+    # the heading, as the live page's left key does.
+    root = paths.circle(100, FPS, speed=1.2)
+    assert (np.diff(root[:, 2]) > 0).all() and root[-1, 2] > 1.0
+    assert root[50, 0] > 0.5
+
+
 def test_figure_eight_crosses_itself_and_turns_both_ways():
     root = paths.figure_eight(2000, FPS, speed=1.2)  # 100 s: more than two laps of the 37.7 m loop
     np.testing.assert_allclose(_speeds(root), 1.2, rtol=0.02)
@@ -39,7 +47,7 @@ def test_figure_eight_crosses_itself_and_turns_both_ways():
     for speed in (1.2, 2.6):
         turn = paths.make_path("figure-eight", 300, FPS, speed)[1][:, 2]
         assert (turn > 1e-3).sum() > 60 and (turn < -1e-3).sum() > 60, speed
-    # It comes back through its start (half-way round the right-hand loop) after a lap.
+    # It comes back through its start (half-way round the left-hand loop) after a lap.
     back = np.hypot(root[100:, 0], root[100:, 1]).min()
     assert back < 0.1
 

@@ -79,27 +79,28 @@ def turn_radius(speed: float) -> float:
 
 
 def _arc(radius: float, side: float, count: int) -> np.ndarray:
-    """A full circle of ``count`` points from the origin, heading +Z, turning right (``side=1``) or left (``-1``)."""
+    """A full circle of ``count`` points from the origin, heading +Z, turning left (``side=1``: towards +X, the
+    character's left with Y up) or right (``-1``)."""
     a = np.linspace(0, 2 * np.pi, count + 1)[:-1]
     return np.stack([side * radius * (1 - np.cos(a)), radius * np.sin(a)], axis=-1)
 
 
 def circle(num_frames: int, fps: float, speed: float = 1.2, radius: float | None = None) -> np.ndarray:
-    """A circle turning right from the origin (heading +Z), of radius ``radius`` (default :func:`turn_radius`)."""
+    """A circle turning left from the origin (heading +Z, towards +X), of radius ``radius`` (default :func:`turn_radius`)."""
     radius = turn_radius(speed) if radius is None else radius
     return path_to_root(_arc(radius, 1.0, 720), np.full(num_frames, speed), fps, closed=True)
 
 
 def figure_eight(num_frames: int, fps: float, speed: float = 1.2, radius: float | None = None) -> np.ndarray:
-    """Two circles of ``radius`` (default :func:`turn_radius`) that touch at their crossing point: a right-hand
-    loop and a left-hand one. It starts at the origin heading +Z on the far side of the right-hand loop, so half a
-    loop turning right comes first, then the crossing and the whole left-hand loop (a path of a few seconds turns
+    """Two circles of ``radius`` (default :func:`turn_radius`) that touch at their crossing point: a left-hand
+    loop and a right-hand one. It starts at the origin heading +Z on the far side of the left-hand loop, so half a
+    loop turning left comes first, then the crossing and the whole right-hand loop (a path of a few seconds turns
     both ways, unlike the circle). The turn rate is the circle's; its sign flips at the crossing (the smoothing in
     :func:`make_path` spreads the flip over about half a second)."""
     radius = turn_radius(speed) if radius is None else radius
     pts = np.concatenate([_arc(radius, 1.0, 720), _arc(radius, -1.0, 720)])
-    pts = np.roll(pts, -360, axis=0)  # start half-way round the right-hand loop, where it heads -Z ...
-    pts = pts[0] - pts  # ... turned by 180 degrees about that point: the origin, heading +Z, still turning right
+    pts = np.roll(pts, -360, axis=0)  # start half-way round the left-hand loop, where it heads -Z ...
+    pts = pts[0] - pts  # ... turned by 180 degrees about that point: the origin, heading +Z, still turning left
     return path_to_root(pts, np.full(num_frames, speed), fps, closed=True)
 
 
