@@ -5,7 +5,11 @@
 
 Each argument is a `temperature.py --out` folder (``temperature.json``, ``metrics_T*/metrics.json``). Writes
 ``OUT.json`` and ``OUT.md``: per run at ``--temperature``, the judge's AUCs and per-joint distance, stance, skating,
-jerk, spread between samples, the raw samples' bone-length deviation and the NLL.
+jerk, spread between samples, the raw samples' bone-length deviation and the NLL. ``--keep OUT.json`` starts from
+the rows of an earlier table (runs whose folders are gone), a run measured again replacing its row:
+
+    python experiments/naturalness/study_table.py ~/runs/nat/study_cpu_bone_4500_seed0_val \
+        --keep experiments/naturalness/results/study_val.json --out experiments/naturalness/results/study_val
 """
 
 from __future__ import annotations
@@ -26,8 +30,14 @@ def main() -> None:
     p.add_argument("folders", nargs="+")
     p.add_argument("--temperature", type=float, default=0.3)
     p.add_argument("--out", required=True)
+    p.add_argument("--keep", default=None, help="an earlier table's JSON whose rows are kept")
     a = p.parse_args()
     rows, real = [], None
+    if a.keep:
+        kept = json.loads(Path(a.keep).read_text())
+        if kept["temperature"] != a.temperature:
+            raise SystemExit(f"--keep {a.keep}: its rows are at temperature {kept['temperature']}, not {a.temperature}")
+        rows, real = kept["rows"], kept["real"]
     for folder in map(Path, a.folders):
         result = json.loads((folder / "temperature.json").read_text())
         metrics = json.loads((folder / f"metrics_T{a.temperature:g}" / "metrics.json").read_text())["table"]
@@ -36,6 +46,7 @@ def main() -> None:
             if r["temperature"] != a.temperature:
                 continue
             m = metrics[r["run"]]
+            rows = [k for k in rows if k["run"] != r["run"]]
             rows.append({"run": r["run"], "temperature": a.temperature, "auc": r["auc"],
                          "per_joint_distance": r["ratio_distance"], **{k: m.get(k) for k, _, _ in COLUMNS}})
     fmt = lambda v, d: "–" if v is None else f"{v:.{d}f}"
