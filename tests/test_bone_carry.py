@@ -74,10 +74,15 @@ def test_bone_carry_settings_are_checked():
         BoneCarry(**{**carry.__dict__, "index": ((0, 1),)})
 
 
-def test_moglow_with_both_carries_inverts_its_samples_on_real_motion(data_dir, feature_cache, x64, monkeypatch):
+FEET = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")
+
+
+@pytest.mark.parametrize("order", ["before_foot_carry", "after_foot_carry"])
+def test_moglow_with_both_carries_inverts_its_samples_on_real_motion(order, data_dir, feature_cache, x64, monkeypatch):
     from moglow_jax.data import dataset as D
     from moglow_jax.data.rig import capture_rig
     from moglow_jax.models import moglow as mg
+    from moglow_jax.models.bone_carry import DEFAULT_JOINTS
     from moglow_jax.models.foot_carry import FootCarry
 
     monkeypatch.setenv("MOGLOW_CACHE", str(feature_cache))
@@ -85,8 +90,10 @@ def test_moglow_with_both_carries_inverts_its_samples_on_real_motion(data_dir, f
     clips = D.load_clips([path])
     normaliser = D.Normaliser.fit(clips)
     joints = clips[0].features.skeleton.pose_joints
-    bone = BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents())
-    foot = FootCarry.fit([c.features for c in clips], normaliser, joints)
+    carried = DEFAULT_JOINTS + (FEET if order == "after_foot_carry" else ())
+    bone = BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents(),
+                         joints=carried, order=order)
+    foot = FootCarry.fit([c.features for c in clips], normaliser, joints, weight="current", joint="foot")
     cfg = mg.preset("tiny", pose_dim=normaliser.feature_dim, carry=foot, bone_carry=bone, flow_steps=2, hidden=8)
     x = jnp.asarray(normaliser.poses(clips[0].features.pose_vectors())[None, :40], jnp.float64)
     u = jnp.asarray(normaliser.controls(clips[0].features.controls)[None, :40], jnp.float64)
@@ -95,6 +102,23 @@ def test_moglow_with_both_carries_inverts_its_samples_on_real_motion(data_dir, f
     again = mg.sample_from_latents(cfg, params, z, u, x[:, : cfg.tau])
     np.testing.assert_allclose(np.asarray(again)[:, -z.shape[1]:], np.asarray(x)[:, cfg.tau:], atol=1e-8)
     assert np.isfinite(float(mg.nll(cfg, params, x, u)))
+    # The two carries' log-determinant in this order, against autodiff, for a frame (its conditioning fixed).
+    cond = mg.conditioning(cfg, x, u, jnp.zeros((1, cfg.global_dim)))[0, 5]
+    frame = x[0, cfg.tau + 5]
+    _, log_det = mg.carry_normalise(cfg, frame, cond)
+    jac = jax.jacfwd(lambda v: mg.carry_normalise(cfg, v, cond)[0])(frame)
+    np.testing.assert_allclose(float(log_det), np.linalg.slogdet(np.asarray(jac))[1], rtol=1e-9, atol=1e-9)
+    # Generated from a noisy flow output, every carried bone comes out nearer its length than the flow put it (in
+    # the later order the feet too, whatever the foot carry did to them).
+    y = x[0, cfg.tau:] + 0.3 * jax.random.normal(jax.random.PRNGKey(1), x[0, cfg.tau:].shape, jnp.float64)
+    conds = mg.conditioning(cfg, x, u, jnp.zeros((1, cfg.global_dim)))[0]
+    out = mg.carry_generate(cfg, y, conds)
+    metres = lambda v: np.asarray(normaliser.unposes(np.asarray(v)))[:, : 3 * len(joints)].reshape(len(v), -1, 3)
+    parents = capture_rig(path).pose_parents()
+    for name, length in zip([joints[i // 3] for i in np.asarray(bone.index)[:, 0]], bone.length):
+        j = list(joints).index(name)
+        off = lambda v: np.abs(np.linalg.norm(metres(v)[:, j] - metres(v)[:, parents[j]], axis=-1) - length)
+        assert np.median(off(out)) < 0.5 * np.median(off(y)), name
     with pytest.raises(ValueError, match="not in the pose: \\['Toe_L'\\]"):
         BoneCarry.fit([c.features for c in clips], normaliser, joints, capture_rig(path).pose_parents(),
                       joints=("Toe_L",))

@@ -22,12 +22,14 @@ carried too). Normalising direction, from the pose ``x``: ``rho' = |x_j - x_p|``
 (the features' normalisation scales each coordinate of ``f_j`` and ``x_j`` alike, which leaves the determinant as
 it is). The likelihood stays exact.
 
-With the foot carry, the bone carry comes first in the generative direction (flow, bone carry, foot carry): a
-swinging heel or toe (the foot carry's identity) is placed on its bone, a planted one is then drawn toward where it
-stood; a joint the foot carry does not hold is not changed by it, so for those the order does not matter. By
-default the elbows, the hands and the knees are carried (:data:`DEFAULT_JOINTS`); ``bone_carry_joints`` may add the
-heels (``Foot_S``) and toes (``Toes_S``), which with the foot carry trains badly
-(``experiments/naturalness/README.md``, the study).
+With the foot carry, ``order`` says which comes first in the generative direction. ``"before_foot_carry"`` (flow,
+bone carry, foot carry): a swinging heel or toe (the foot carry's identity) is placed on its bone, a planted one is
+then drawn toward where it stood, off its bone. ``"after_foot_carry"`` (flow, foot carry, bone carry): a planted
+heel or toe is drawn toward where it stood, then onto its bone, so every carried bone keeps its length in the
+output (the flow then models a planted foot's departures from its bone, scaled up by both maps). A joint the foot
+carry does not hold is not changed by it, so for those the order does not matter. By default the elbows, the
+hands and the knees are carried (:data:`DEFAULT_JOINTS`); ``bone_carry_joints`` may add the heels (``Foot_S``) and
+toes (``Toes_S``) (``experiments/naturalness/README.md``, the study: before the foot carry they train badly).
 """
 
 from __future__ import annotations
@@ -42,13 +44,16 @@ from .foot_carry import freeze_fields
 #: The joints the bone carry holds by default: the elbows, the hands and the knees (the bones that stretch most
 #: in samples and that the foot carry does not hold).
 DEFAULT_JOINTS = ("LowerArm_L", "Hand_L", "LowerArm_R", "Hand_R", "LowerLeg_L", "LowerLeg_R")
+#: Where the bone carry sits in the generative direction relative to the foot carry.
+ORDERS = ("before_foot_carry", "after_foot_carry")
 
 
 @dataclass(frozen=True)
 class BoneCarry:
     """Per carried joint, parents first: ``index`` its model features ``(x, y, z)``, ``parent_index`` its parent's,
     ``mean`` / ``std`` and ``parent_mean`` / ``parent_std`` the normaliser's statistics of those coordinates,
-    ``length`` the bone's length (metres); ``ratio`` is ``r``."""
+    ``length`` the bone's length (metres); ``ratio`` is ``r``; ``order`` one of :data:`ORDERS` (runs saved
+    before the setting: ``"before_foot_carry"``)."""
 
     index: tuple[tuple[int, int, int], ...]
     parent_index: tuple[tuple[int, int, int], ...]
@@ -58,9 +63,12 @@ class BoneCarry:
     parent_std: tuple[tuple[float, float, float], ...]
     length: tuple[float, ...]
     ratio: float = 0.1
+    order: str = "before_foot_carry"
 
     def __post_init__(self):
-        freeze_fields(self, skip=("ratio",))
+        if self.order not in ORDERS:
+            raise ValueError(f"bone_carry_order must be one of {', '.join(ORDERS)}, got {self.order!r}")
+        freeze_fields(self, skip=("ratio", "order"))
         n = len(self.length)
         per_joint = ("index", "parent_index", "mean", "std", "parent_mean", "parent_std")
         if n == 0 or any(np.shape(getattr(self, k)) != (n, 3) for k in per_joint):
@@ -73,7 +81,7 @@ class BoneCarry:
 
     @classmethod
     def fit(cls, features, normaliser, pose_joints, parents, ratio: float = 0.1,
-            joints=DEFAULT_JOINTS) -> BoneCarry:
+            joints=DEFAULT_JOINTS, order: str = "before_foot_carry") -> BoneCarry:
         """The carry for a model of ``normaliser``'s features whose joints are ``pose_joints`` with ``parents``;
         each bone's length is its median over ``features`` (the training clips' local poses)."""
         names = list(pose_joints)
@@ -81,22 +89,22 @@ class BoneCarry:
         if missing or not joints or len(set(joints)) != len(joints):
             raise ValueError(f"bone_carry_joints: {list(joints)} must be distinct pose joints; not in the pose: "
                              f"{missing or 'none'} (the pose joints: {', '.join(names)})")
-        order = sorted(names.index(j) for j in joints)  # the capture's order: parents before children
-        if any(parents[j] < 0 for j in order):
+        carried = sorted(names.index(j) for j in joints)  # the capture's order: parents before children
+        if any(parents[j] < 0 for j in carried):
             raise ValueError("bone_carry: the root joint has no bone to carry")
         full = lambda j: np.array([3 * j + a for a in range(3)])
-        cols = np.concatenate([full(j) for j in order] + [full(parents[j]) for j in order])
+        cols = np.concatenate([full(j) for j in carried] + [full(parents[j]) for j in carried])
         if not normaliser.modelled[cols].all():
             raise ValueError("bone_carry: a carried joint's features are constant in the training data and dropped "
                              "(constant_features=drop); use constant_features=jitter")
         model_index = np.cumsum(normaliser.modelled) - 1
         poses = np.concatenate([f.poses for f in features])
-        length = [float(np.median(np.linalg.norm(poses[:, j] - poses[:, parents[j]], axis=-1))) for j in order]
+        length = [float(np.median(np.linalg.norm(poses[:, j] - poses[:, parents[j]], axis=-1))) for j in carried]
         stats = lambda j: (normaliser.pose_mean[full(j)], normaliser.pose_std[full(j)])
-        return cls(tuple(model_index[full(j)] for j in order), tuple(model_index[full(parents[j])] for j in order),
-                   tuple(stats(j)[0] for j in order), tuple(stats(j)[1] for j in order),
-                   tuple(stats(parents[j])[0] for j in order), tuple(stats(parents[j])[1] for j in order),
-                   tuple(length), float(ratio))
+        return cls(tuple(model_index[full(j)] for j in carried), tuple(model_index[full(parents[j])] for j in carried),
+                   tuple(stats(j)[0] for j in carried), tuple(stats(j)[1] for j in carried),
+                   tuple(stats(parents[j])[0] for j in carried), tuple(stats(parents[j])[1] for j in carried),
+                   tuple(length), float(ratio), order)
 
     def _metres(self, x, k: int, parent: bool):
         idx, mean, std = ((self.parent_index, self.parent_mean, self.parent_std) if parent

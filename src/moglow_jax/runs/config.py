@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from ..models import moglow, registry
+from ..models.bone_carry import ORDERS as BONE_CARRY_ORDERS
 from ..models.foot_carry import check_settings as check_carry_settings
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
@@ -100,6 +101,10 @@ class TrainConfig:
     bone_carry_ratio: float = 0.1
     #: The joints the bone carry holds, comma-separated (models.bone_carry.DEFAULT_JOINTS: elbows, hands, knees).
     bone_carry_joints: str = "LowerArm_L,Hand_L,LowerArm_R,Hand_R,LowerLeg_L,LowerLeg_R"
+    #: Where the bone carry sits in the generative direction: "before_foot_carry" (flow, bone carry, foot carry) or
+    #: "after_foot_carry" (flow, foot carry, bone carry: a planted heel or toe is drawn to where it stood, then onto
+    #: its bone). models.bone_carry.ORDERS.
+    bone_carry_order: str = "before_foot_carry"
     mirror: bool = True
     reverse: bool = True
     condition_on_style: bool = False
@@ -308,6 +313,8 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
                         cfg.foot_carry_contact, cfg.foot_carry_joint)
     if not 0 < cfg.bone_carry_ratio <= 1:
         raise ValueError(f"bone_carry_ratio must be in (0, 1], got {cfg.bone_carry_ratio}")
+    if cfg.bone_carry_order not in BONE_CARRY_ORDERS:
+        raise ValueError(f"bone_carry_order must be one of {', '.join(BONE_CARRY_ORDERS)}, got {cfg.bone_carry_order!r}")
     if cfg.bone_carry and kind != "moglow":
         raise ValueError(f"bone_carry=true is a MoGlow setting; model_type {kind!r} has no carry")
     if not registry.spec(cfg.model_type).masks_frames:  # the presets' padded windows are MoGlow's

@@ -71,7 +71,7 @@ def with_carry(cfg: TrainConfig, train: list, normaliser: D.Normaliser, parents=
             raise ValueError("bone_carry: the skeleton's parents are needed to fit the bone carry")
         joints = tuple(j.strip() for j in cfg.bone_carry_joints.split(",") if j.strip())
         bone = BoneCarry.fit([c.features for c in train], normaliser, train[0].features.skeleton.pose_joints, parents,
-                             cfg.bone_carry_ratio, joints)
+                             cfg.bone_carry_ratio, joints, cfg.bone_carry_order)
         cfg = replace(cfg, model=replace(cfg.model, bone_carry=bone))
     if not cfg.foot_carry or getattr(cfg.model, "carry", None) is not None:
         return cfg
