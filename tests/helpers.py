@@ -45,8 +45,8 @@ def child_xla_flags() -> str:
 
 
 def child_env(**extra) -> dict:
-    """A minimal environment for a test's subprocess: the system PATH, :func:`child_xla_flags`, the run's XLA
-    compilation cache (``scripts/test`` sets one) and this process's OpenBLAS settings (a machine that pins
+    """A minimal environment for a test's subprocess: the system PATH, :func:`child_xla_flags`, an XLA compilation
+    cache where the caller set one and this process's OpenBLAS settings (a machine that pins
     ``OPENBLAS_CORETYPE`` computes with that kernel: a child on another kernel rounds numpy's sums differently, and
     a run resumed across the two would not be bit-equal), plus ``extra``."""
     keep = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
