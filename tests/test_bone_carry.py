@@ -72,6 +72,12 @@ def test_bone_carry_settings_are_checked():
         BoneCarry(**{**carry.__dict__, "ratio": 0.0})
     with pytest.raises(ValueError, match="3 features"):
         BoneCarry(**{**carry.__dict__, "index": ((0, 1),)})
+    with pytest.raises(ValueError, match="bone_carry_order must be one of before_foot_carry, after_foot_carry"):
+        BoneCarry(**{**carry.__dict__, "order": "sideways"})
+    from moglow_jax.runs.config import build_config
+
+    with pytest.raises(ValueError, match="bone_carry_order .* got 'sideways'"):
+        build_config("tiny", ["bone_carry=true", "bone_carry_order=sideways"])
 
 
 FEET = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")

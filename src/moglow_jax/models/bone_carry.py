@@ -48,6 +48,12 @@ DEFAULT_JOINTS = ("LowerArm_L", "Hand_L", "LowerArm_R", "Hand_R", "LowerLeg_L", 
 ORDERS = ("before_foot_carry", "after_foot_carry")
 
 
+def check_order(order: str) -> None:
+    """An error naming ``bone_carry_order`` unless ``order`` is one of :data:`ORDERS`."""
+    if order not in ORDERS:
+        raise ValueError(f"bone_carry_order must be one of {', '.join(ORDERS)}, got {order!r}")
+
+
 @dataclass(frozen=True)
 class BoneCarry:
     """Per carried joint, parents first: ``index`` its model features ``(x, y, z)``, ``parent_index`` its parent's,
@@ -66,8 +72,7 @@ class BoneCarry:
     order: str = "before_foot_carry"
 
     def __post_init__(self):
-        if self.order not in ORDERS:
-            raise ValueError(f"bone_carry_order must be one of {', '.join(ORDERS)}, got {self.order!r}")
+        check_order(self.order)
         freeze_fields(self, skip=("ratio", "order"))
         n = len(self.length)
         per_joint = ("index", "parent_index", "mean", "std", "parent_mean", "parent_std")

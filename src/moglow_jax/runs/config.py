@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from ..models import moglow, registry
-from ..models.bone_carry import ORDERS as BONE_CARRY_ORDERS
+from ..models.bone_carry import check_order as check_bone_carry_order
 from ..models.foot_carry import check_settings as check_carry_settings
 
 #: Model settings renamed since older runs were saved: old name -> new name (``config.json`` still loads).
@@ -313,8 +313,7 @@ def build_config(preset: str = "small", overrides: list[str] = (), model_type: s
                         cfg.foot_carry_contact, cfg.foot_carry_joint)
     if not 0 < cfg.bone_carry_ratio <= 1:
         raise ValueError(f"bone_carry_ratio must be in (0, 1], got {cfg.bone_carry_ratio}")
-    if cfg.bone_carry_order not in BONE_CARRY_ORDERS:
-        raise ValueError(f"bone_carry_order must be one of {', '.join(BONE_CARRY_ORDERS)}, got {cfg.bone_carry_order!r}")
+    check_bone_carry_order(cfg.bone_carry_order)
     if cfg.bone_carry and kind != "moglow":
         raise ValueError(f"bone_carry=true is a MoGlow setting; model_type {kind!r} has no carry")
     if not registry.spec(cfg.model_type).masks_frames:  # the presets' padded windows are MoGlow's
